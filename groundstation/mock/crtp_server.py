@@ -34,6 +34,7 @@ from typing import Any, Protocol
 
 from groundstation.mock.faults import Direction, LinkFaults
 from groundstation.mock.sim import commands as cmd
+from protocol import commander as pc
 from protocol.appchannel import Fragmenter, Reassembler
 from protocol.errors import DecodeError
 from protocol.log import LogControlReply, LogTocInfo, LogTocItem, LogTocOutOfRange
@@ -686,13 +687,6 @@ class CrtpServer:
                 self.send(PORT_PARAM, 3, b"\x01" + struct.pack("<H", ident) + packed)
 
     # commanders, ports 3, 7, 8 -------------------------------------------------------
-    # generic setpoint type -> payload struct (after the type byte); the firmware asserts
-    # the exact size for every type but 7 (position), which it reads unchecked.
-    _GENERIC_STRUCT: dict[int, str] = {
-        1: "<ffff", 2: "<ffff", 4: "<ffff", 5: "<ffff", 6: "<9hI3h", 7: "<ffff",
-        8: "<ffff", 9: "<ffff", 10: "<ffff", 11: "<fffH?",
-    }  # fmt: skip
-
     def reboot(self, reason: str) -> None:
         """The firmware's assert path: motors off, reset. The link stays (cflib over UDP
         has no notion of the radio going away); log blocks and params are gone."""
@@ -705,65 +699,69 @@ class CrtpServer:
             self.params = {p.full_name: p.default for p in PARAMS}
             self.vehicle.apply(cmd.Reboot(reason))
 
-    def _decode_generic(self, kind: int, payload: bytes) -> cmd.Command | None:
-        code = self._GENERIC_STRUCT[kind]
-        f = struct.unpack_from(code, payload)
-        if kind in (1, 8):
-            return cmd.VelocityWorldSetpoint(f[0], f[1], f[2], -f[3] if kind == 1 else f[3])
-        if kind in (2, 9):
-            return cmd.ZDistanceSetpoint(f[0], f[1], -f[2] if kind == 2 else f[2], f[3])
-        if kind in (5, 10):
-            return cmd.HoverSetpoint(f[0], f[1], -f[2] if kind == 5 else f[2], f[3])
-        if kind == 7:
-            return cmd.PositionSetpoint(f[0], f[1], f[2], f[3])
-        if kind == 6:  # full state: position in mm; the mock flies it as a position setpoint
-            return cmd.PositionSetpoint(f[0] / 1000.0, f[1] / 1000.0, f[2] / 1000.0, 0.0)
-        if kind == 4:  # altHold: vertical speed, attitude held level
-            return None
-        if kind == 11:  # manual attitude: thrust 0 means motors off
-            return cmd.RpytSetpoint(f[0], f[1], f[2], int(f[3]))
-        return None
+    @staticmethod
+    def _to_command(setpoint: pc.Setpoint) -> cmd.Command | None:
+        if isinstance(setpoint, pc.StopSetpoint):
+            return cmd.StopSetpoint()
+        if isinstance(setpoint, pc.VelocityWorldSetpoint):
+            return cmd.VelocityWorldSetpoint(
+                setpoint.vx, setpoint.vy, setpoint.vz, setpoint.yawrate
+            )
+        if isinstance(setpoint, pc.ZDistanceSetpoint):
+            s = setpoint
+            return cmd.ZDistanceSetpoint(s.roll, s.pitch, s.yawrate, s.z_distance)
+        if isinstance(setpoint, pc.HoverSetpoint):
+            s = setpoint
+            return cmd.HoverSetpoint(s.vx, s.vy, s.yawrate, s.z_distance)
+        if isinstance(setpoint, pc.PositionSetpoint):
+            return cmd.PositionSetpoint(setpoint.x, setpoint.y, setpoint.z, setpoint.yaw)
+        kind, payload = setpoint.type, setpoint.payload
+        if kind in (1, 2, 5):  # legacy: the yaw rate travels negated
+            a, b, c, d = struct.unpack("<ffff", payload)
+            if kind == 1:  # vx, vy, vz, yawrate
+                return cmd.VelocityWorldSetpoint(a, b, c, -d)
+            if kind == 2:
+                return cmd.ZDistanceSetpoint(a, b, -c, d)
+            return cmd.HoverSetpoint(a, b, -c, d)
+        if kind == 6:  # full state: positions in mm; flown as a position setpoint
+            x, y, z = struct.unpack_from("<3h", payload)
+            return cmd.PositionSetpoint(x / 1000.0, y / 1000.0, z / 1000.0, 0.0)
+        if kind == 11:  # manual attitude; thrust 0 is motors off
+            roll, pitch, yawrate, thrust = struct.unpack_from("<fffH", payload)
+            return cmd.RpytSetpoint(roll, pitch, yawrate, thrust)
+        return None  # cppm emulation (3) and altHold (4) are not simulated
 
     def _on_generic(self, head: int, channel: int, data: bytes) -> None:
         if channel == 1:
             if not data:
                 self.reboot("empty commander meta packet")
-            elif data[0] == 0:
-                if len(data) != 5:
-                    self.reboot(f"notifySetpointsStop of {len(data) - 1} bytes (needs 4)")
-                else:
-                    (valid_ms,) = struct.unpack_from("<I", data, 1)
-                    self.vehicle.apply(cmd.NotifySetpointsStop(valid_ms))
+                return
+            try:
+                meta = pc.decode_meta(data)
+            except pc.FirmwareAssertError as exc:
+                self.reboot(f"commander meta: {exc}")
+                return
+            except DecodeError:
+                self.stats.malformed += 1  # unknown meta command: ignored
+                return
+            self.vehicle.apply(cmd.NotifySetpointsStop(meta.remain_valid_ms))
             return
         if channel != 0:
             return
-        if not data:
-            self.reboot("empty generic setpoint")
+        try:
+            setpoint = pc.decode_setpoint(data)
+        except pc.FirmwareAssertError as exc:
+            self.reboot(f"generic setpoint: {exc}")
             return
-        kind, payload = data[0], data[1:]
-        if kind == 0:
-            self.vehicle.apply(cmd.StopSetpoint())
-            return
-        if kind == 3:  # cppmEmu: header byte (aux count low nibble), 4 + n u16 channels
-            n_aux = payload[0] & 0x0F if payload else -1
-            if n_aux < 0 or len(payload) != 9 + 2 * n_aux:
-                self.reboot(f"cppm setpoint of {len(payload)} bytes")
-            else:
-                self.stats.unsupported += 1  # radio-control emulation is not simulated
-            return
-        code = self._GENERIC_STRUCT.get(kind)
-        if code is None:
-            self.stats.unsupported += 1
-            return
-        size = struct.calcsize(code)
-        if kind == 7:
-            if len(payload) < size:  # unchecked in the firmware, unreadable here
+        except DecodeError:
+            if data[0] > pc.SetpointType.MANUAL:  # unknown type: the firmware zeroes it
+                self.vehicle.apply(cmd.StopSetpoint())
+            elif data[0] == pc.SetpointType.POSITION and len(data) > 17:
+                self.vehicle.apply(self._to_command(pc.PositionSetpoint.decode(data[:17])))
+            else:  # a short position setpoint: unchecked in the firmware, unreadable here
                 self.stats.malformed += 1
-                return
-        elif len(payload) != size:
-            self.reboot(f"setpoint type {kind} of {len(payload)} bytes (needs {size})")
             return
-        command = self._decode_generic(kind, payload)
+        command = self._to_command(setpoint)
         if command is None:
             self.stats.unsupported += 1
         else:
