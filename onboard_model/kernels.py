@@ -1,0 +1,934 @@
+"""Bit-exact kernels of the firmware's MCL (MCL_utils.c and get_prediction in smcl.c).
+
+Every function reproduces the C's binary32 arithmetic operation by operation (FORMAT.md §8):
+the same order of operations, the same promotions to double where the C promotes, C's (int)
+truncations and roundf's half-away-from-zero rounding.
+
+Division of labour, one implementation per kernel:
+
+* transcendental functions (sinf, cosf, tanf, expf, atan2f, powf) are evaluated vectorised
+  over all particles by :mod:`onboard_model.crmath`, before or after the loops that need them
+  (the C only ever needs them of values known before the loop: a particle's heading, a
+  per-particle exponent);
+* arithmetic that is inherently sequential (the firmware's running float32 sums, the
+  rejection loop of ``init_uniform`` inside ``predict``, resample's while loop, the ray march
+  of ``trace_detection``) runs in numba-compiled loops over all particles (``cache=True``,
+  ``error_model="numpy"`` so that a float division by zero gives inf/NaN as in C);
+* random numbers come from :mod:`onboard_model.lcg`: a stream of draws is generated
+  vectorised with jump-ahead and the loops consume it by index, so the RNG sequence is exactly
+  the firmware's whatever the number of rejections.
+
+Arrays: particles are (N, 4) float32 (x, y, theta, w), C-contiguous; a pose is (x, y, theta).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from . import lcg
+from .crmath import atan2f, cosf, expf, powf, sinf, tanf
+
+__all__ = [
+    "MclConstants",
+    "roundf",
+    "world2map",
+    "map2world",
+    "is_valid",
+    "is_valid2D",
+    "wrap2pi",
+    "backward",
+    "forward",
+    "sample_gaussian",
+    "sample_motion",
+    "init_uniform",
+    "predict",
+    "scan2XY",
+    "mergeScans",
+    "scan2XYZ",
+    "points2drone",
+    "centerLidarPoints",
+    "uv2camera",
+    "compute_weights",
+    "correct",
+    "compute_average_range",
+    "trace_detection",
+    "prepare_detections",
+    "compute_weights_semantic",
+    "fuse",
+    "resample",
+    "get_prediction",
+    "sum_weights",
+    "DrawStream",
+]
+
+F32 = np.float32
+JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+# Firmware constants (MCL_config.h / MCL_types.h); binary32 where the C literal is a float.
+MATH_PI = F32(3.141592654)
+TWO_PI = F32(2) * MATH_PI  # C: 2 * MATH_PI, an int times a float: 6.2831855f
+MIN_SCAN_RANGE = F32(0.01)
+MAX_SCAN_RANGE = F32(4.0)
+TRACE_TH = 180
+LUT_OFFSET = F32(20.0)
+LUT_BLOCK = F32(27.0)
+FUSE_SIGMA = F32(10.0)
+LIKELIHOOD_PRECOMPUTE = F32(0.14104739587)
+EFF_COEFF = F32(100000000000.0)
+MIN_HEIGHT = F32(0.5)
+MAX_HEIGHT = F32(1.3)
+TRIGGER_DIST = F32(0.1)
+TRIGGER_ANG = F32(0.1)
+MASK_TH = 12
+MAX_DETECT_NUM = 10
+SEMANTIC_DATA_SIZE = 6
+# Sensor mounting origins (x, y, theta) of the front, right, back and left ToF, in that order.
+ORIGINS = np.array(
+    [[0.015, 0.0, 0.0], [0.0, -0.015, -1.570796], [-0.015, 0.0, 3.141592], [0.0, 0.015, 1.570796]],
+    dtype=F32,
+)
+#: Offsets of the four 8-range rows that mergeScans reads (front middle row v=4, right, back,
+#: left) in the 88 ranges of a scan row.
+MERGE_OFFSETS = (32, 64, 72, 80)
+DEFAULT_ANGLES = np.array(
+    [0.39269908, 0.28049934, 0.16829961, 0.05609987, -0.05609987, -0.16829961, -0.28049934,
+     -0.39269908], dtype=F32,
+)  # fmt: skip
+DEFAULT_CONF_TH = np.array(
+    [0.5, 0.6, 0.5, 0.6, 0.6, 1.0, 0.6, 0.5, 0.7, 0.6, 1.0, 0.4, 1.0], dtype=F32
+)
+DEFAULT_LOC_CLASSES = np.array([1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 0, 1, 0], dtype=np.int8)
+DEFAULT_K_INV = (0.00170269, 0.0, -0.20700302, 0.0, 0.0016986, -0.14943851, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class MclConstants:
+    """Everything the kernels read besides particles and measurements (all read-only)."""
+
+    grid: np.ndarray  # uint16 (MAX_Y, MAX_X), C-contiguous
+    edt: np.ndarray  # uint8, same shape
+    origin_x: np.float32
+    origin_y: np.float32
+    resolution: np.float32
+    max_x: int
+    max_y: int
+    angles: np.ndarray  # float32 (8,)
+    tan_angles: np.ndarray  # correctly rounded tanf(angles)
+    conf_th: np.ndarray  # float32 (13,)
+    loc_classes: np.ndarray  # int8 (13,)
+    cls_val: np.ndarray  # int32 (13,): (int)powf(2, l + 1)
+    k_inv: np.ndarray  # float32 (9,)
+    origin_cs: np.ndarray  # float32 (4, 2): cosf, sinf of the mounting angles
+
+    @property
+    def max_y_f(self) -> np.float32:
+        return F32(self.max_y)
+
+    @property
+    def br_u(self) -> np.float32:
+        return F32(self.max_x - 1)
+
+    @property
+    def br_v(self) -> np.float32:
+        return F32(self.max_y - 1)
+
+    @classmethod
+    def from_map(cls, semantic_map) -> MclConstants:
+        """Build from a :class:`onboard_model.map.SemanticMap` (only its attributes are read)."""
+        angles = (
+            DEFAULT_ANGLES if semantic_map.angles is None else np.asarray(semantic_map.angles, F32)
+        )
+        conf_th = (
+            DEFAULT_CONF_TH
+            if semantic_map.conf_th is None
+            else np.asarray(semantic_map.conf_th, F32)
+        )
+        loc = (
+            DEFAULT_LOC_CLASSES
+            if semantic_map.loc_classes is None
+            else np.asarray(semantic_map.loc_classes, np.int8)
+        )
+        k_inv = np.asarray((semantic_map.config or {}).get("k_inv", DEFAULT_K_INV), dtype=F32)
+        labels = np.arange(len(conf_th), dtype=F32) + F32(1)
+        cls_val = powf(F32(2), labels).astype(np.int32)
+        origin_cs = np.stack([cosf(ORIGINS[:, 2]), sinf(ORIGINS[:, 2])], axis=1)
+        return cls(
+            grid=np.ascontiguousarray(semantic_map.grid, dtype=np.uint16),
+            edt=np.ascontiguousarray(semantic_map.edt, dtype=np.uint8),
+            origin_x=F32(semantic_map.origin_x),
+            origin_y=F32(semantic_map.origin_y),
+            resolution=F32(semantic_map.resolution),
+            max_x=int(semantic_map.max_x),
+            max_y=int(semantic_map.max_y),
+            angles=angles,
+            tan_angles=tanf(angles),
+            conf_th=conf_th,
+            loc_classes=loc,
+            cls_val=cls_val,
+            k_inv=k_inv,
+            origin_cs=origin_cs.astype(F32),
+        )
+
+    def geo(self) -> tuple:
+        """The scalar geometry tuple the compiled loops take."""
+        return (self.origin_x, self.origin_y, self.resolution, self.max_y_f, self.br_u, self.br_v)
+
+
+# ---------------------------------------------------------------------------------------
+# compiled scalar helpers (inlined into the loops)
+
+
+@njit(inline="always", **JIT)
+def _roundf(x):
+    # roundf: half away from zero. |x| + 0.5 is exact in binary64 for any binary32 x.
+    d = np.float64(x)
+    return np.float32(math.copysign(np.floor(abs(d) + 0.5), d))
+
+
+@njit(inline="always", **JIT)
+def _w2m(x, y, ox, oy, res, maxy):
+    u = _roundf((x - ox) / res)
+    v = maxy - _roundf((y - oy) / res)
+    return u, v
+
+
+@njit(inline="always", **JIT)
+def _free(grid, u, v, bru, brv):
+    # The C tests the bounds, then indexes with the rounded values and tests bit 0 of the
+    # value narrowed to uint8 (bit 0 is unaffected). NaN passes the C bounds test and then
+    # indexes with an undefined value; the model calls NaN invalid.
+    if u > bru or u < 0 or v > brv or v < 0:
+        return False
+    if u != u or v != v:
+        return False
+    return (grid[np.int64(_roundf(v)), np.int64(_roundf(u))] & 1) != 0
+
+
+@njit(inline="always", **JIT)
+def _wrap2pi(a):
+    pi = np.float32(3.141592654)
+    two_pi = np.float32(6.2831855)
+    if not math.isfinite(a):  # the C would loop forever on +-inf
+        return a
+    while a < -pi:
+        a += two_pi
+    while a > pi:
+        a -= two_pi
+    return a
+
+
+@njit(inline="always", **JIT)
+def _gauss(sigma, draws, pos):
+    two = np.float32(2.0)
+    acc = np.float32(0.0)
+    for k in range(12):
+        acc += ((two * sigma) * draws[pos + k]) - sigma
+    return acc * np.float32(0.5)
+
+
+# ---------------------------------------------------------------------------------------
+# random draws
+
+
+class DrawStream:
+    """Pre-generated LCG draws consumed by index; regenerated (longer) when exhausted."""
+
+    def __init__(self, state: int, expected: int) -> None:
+        self.start_state = int(state)
+        self.values, _ = lcg.stream(self.start_state, max(int(expected), 64))
+
+    def extend(self) -> None:
+        self.values, _ = lcg.stream(self.start_state, 2 * self.values.size)
+
+    def state_after(self, consumed: int) -> int:
+        return lcg.jump(self.start_state, consumed)
+
+
+# ---------------------------------------------------------------------------------------
+# per-element kernels (vectorised over arrays)
+
+
+@njit(**JIT)
+def _roundf_arr(x):
+    out = np.empty_like(x)
+    for i in range(x.size):
+        out.flat[i] = _roundf(x.flat[i])
+    return out
+
+
+def roundf(x) -> np.ndarray:
+    """C roundf on binary32 arrays (half away from zero)."""
+    a = np.ascontiguousarray(x, dtype=F32)
+    return _roundf_arr(a.reshape(-1)).reshape(a.shape)
+
+
+def world2map(k: MclConstants, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) = (roundf((x - ox)/res), MAX_Y - roundf((y - oy)/res)), binary32."""
+    x = np.asarray(x, F32)
+    y = np.asarray(y, F32)
+    u = roundf((x - k.origin_x) / k.resolution)
+    v = k.max_y_f - roundf((y - k.origin_y) / k.resolution)
+    return u, v
+
+
+def map2world(k: MclConstants, u, v) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) = (u*res + ox, (MAX_Y - v)*res + oy), binary32."""
+    u = np.asarray(u, F32)
+    v = np.asarray(v, F32)
+    return u * k.resolution + k.origin_x, (k.max_y_f - v) * k.resolution + k.origin_y
+
+
+@njit(**JIT)
+def _free_arr(grid, u, v, bru, brv):
+    out = np.empty(u.size, dtype=np.uint8)
+    for i in range(u.size):
+        out[i] = 1 if _free(grid, u[i], v[i], bru, brv) else 0
+    return out
+
+
+def is_valid2D(k: MclConstants, u, v) -> np.ndarray:
+    """1 where the raw (unrounded) map point is inside [0, MAX-1] and its rounded cell is free."""
+    u = np.ascontiguousarray(u, F32).reshape(-1)
+    v = np.ascontiguousarray(v, F32).reshape(-1)
+    return _free_arr(k.grid, u, v, k.br_u, k.br_v)
+
+
+def is_valid(k: MclConstants, x, y) -> np.ndarray:
+    """1 where the world point's world2map cell is inside the map and free."""
+    u, v = world2map(k, x, y)
+    return is_valid2D(k, u, v)
+
+
+@njit(**JIT)
+def _wrap_arr(a):
+    out = np.empty_like(a)
+    for i in range(a.size):
+        out[i] = _wrap2pi(a[i])
+    return out
+
+
+def wrap2pi(a) -> np.ndarray:
+    """Wrap2Pi: add/subtract 2*MATH_PI (6.2831855f) in loops, no fmod."""
+    arr = np.ascontiguousarray(a, F32)
+    return _wrap_arr(arr.reshape(-1)).reshape(arr.shape)
+
+
+def backward(p1, p2) -> np.ndarray:
+    """Odometry command (f, s, r) from pose p1 to pose p2 ((..., 3) float32)."""
+    p1 = np.asarray(p1, F32)
+    p2 = np.asarray(p2, F32)
+    dx = p2[..., 0] - p1[..., 0]
+    dy = p2[..., 1] - p1[..., 1]
+    dtheta = p2[..., 2] - p1[..., 2]
+    a = cosf(p1[..., 2])
+    b = sinf(p1[..., 2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = (dx * a + dy * b) / (a * a + b * b)
+        s = (dy - f * b) / a
+    return np.stack([f, s, dtheta], axis=-1).astype(F32)
+
+
+@njit(**JIT)
+def _forward_arr(p, cmd, a, b, out):
+    for i in range(p.shape[0]):
+        out[i, 0] = (p[i, 0] + cmd[i, 0] * a[i]) - cmd[i, 1] * b[i]
+        out[i, 1] = (p[i, 1] + cmd[i, 0] * b[i]) + cmd[i, 1] * a[i]
+        out[i, 2] = _wrap2pi(cmd[i, 2] + p[i, 2])
+
+
+def forward(p, cmd) -> np.ndarray:
+    """Apply command (f, s, r) to pose p: rows of (..., 3) float32, broadcast together."""
+    p, cmd = np.broadcast_arrays(np.asarray(p, F32), np.asarray(cmd, F32))
+    shape = p.shape
+    p = np.ascontiguousarray(p.reshape(-1, 3))
+    cmd = np.ascontiguousarray(cmd.reshape(-1, 3))
+    out = np.empty_like(p)
+    _forward_arr(p, cmd, cosf(p[:, 2]), sinf(p[:, 2]), out)
+    return out.reshape(shape)
+
+
+@njit(**JIT)
+def _gauss_rows(sigma, draws):
+    out = np.empty(sigma.size, dtype=np.float32)
+    for i in range(sigma.size):
+        out[i] = _gauss(sigma[i], draws[i], 0)
+    return out
+
+
+def sample_gaussian(sigma, states) -> tuple[np.ndarray, np.ndarray]:
+    """sample_gaussian(sigma) from each RNG state: returns (sample, state after 12 draws)."""
+    sigma = np.ascontiguousarray(sigma, F32).reshape(-1)
+    draws, st = lcg.stream(np.asarray(states, np.uint32).reshape(-1), 12)
+    return _gauss_rows(sigma, np.ascontiguousarray(draws)), st[:, -1]
+
+
+def _odom_sigma(cmd: np.ndarray) -> np.ndarray:
+    # C: ODOM_SIGMA*fabs(cmd) in double, narrowed to float: equal to the binary32 product.
+    return (np.abs(cmd.astype(np.float64)) * 0.5).astype(F32)
+
+
+@njit(**JIT)
+def _motion_rows(p, cmd, sig, a, b, draws, out):
+    for i in range(p.shape[0]):
+        u1 = cmd[i, 0] - _gauss(sig[i, 0], draws[i], 0)
+        u2 = cmd[i, 1] - _gauss(sig[i, 1], draws[i], 12)
+        u3 = cmd[i, 2] - _gauss(sig[i, 2], draws[i], 24)
+        out[i, 0] = (p[i, 0] + u1 * a[i]) - u2 * b[i]
+        out[i, 1] = (p[i, 1] + u1 * b[i]) + u2 * a[i]
+        out[i, 2] = _wrap2pi(u3 + p[i, 2])
+
+
+def sample_motion(p, cmd, states) -> tuple[np.ndarray, np.ndarray]:
+    """sample_motion for rows of poses/commands, each from its own RNG state (36 draws)."""
+    p = np.ascontiguousarray(p, F32).reshape(-1, 3)
+    cmd = np.ascontiguousarray(np.broadcast_to(np.asarray(cmd, F32), p.shape))
+    draws, st = lcg.stream(np.asarray(states, np.uint32).reshape(-1), 36)
+    out = np.empty_like(p)
+    _motion_rows(p, cmd, _odom_sigma(cmd), cosf(p[:, 2]), sinf(p[:, 2]), draws, out)
+    return out, st[:, -1]
+
+
+# ---------------------------------------------------------------------------------------
+# init_uniform and predict (sequential in the RNG: compiled loops over a draw stream)
+
+
+def _uniform_box(k: MclConstants) -> tuple:
+    tlx, tly = map2world(k, F32(0), F32(0))
+    brx, bry = map2world(k, k.br_u, k.br_v)
+    return F32(tlx), F32(tly), F32(brx - tlx), F32(bry - tly)
+
+
+@njit(inline="always", **JIT)
+def _candidate(grid, geo, box, draws, pos):
+    """One init_uniform candidate: (valid, x, y, draws used before theta)."""
+    ox, oy, res, maxy, bru, brv = geo
+    tlx, tly, spanx, spany = box
+    x = draws[pos] * spanx + tlx
+    y = draws[pos + 1] * spany + tly
+    u, v = _w2m(x, y, ox, oy, res, maxy)
+    return _free(grid, u, v, bru, brv), x, y
+
+
+@njit(**JIT)
+def _init_uniform_loop(out, start, grid, geo, box, draws, pos):
+    pi = np.float32(3.141592654)
+    i = start
+    n = out.shape[0]
+    while i < n:
+        if pos + 3 > draws.size:
+            return i, pos
+        ok, x, y = _candidate(grid, geo, box, draws, pos)
+        pos += 2
+        if ok:
+            out[i, 0] = x
+            out[i, 1] = y
+            out[i, 2] = ((draws[pos] * np.float32(2.0)) * pi) - pi
+            out[i, 3] = np.float32(1.0)
+            pos += 1
+            i += 1
+    return n, pos
+
+
+def init_uniform(k: MclConstants, n: int, state: int) -> tuple[np.ndarray, int]:
+    """init_uniform(particles, n) from RNG ``state``: returns ((n, 4) float32, state after)."""
+    out = np.empty((n, 4), dtype=F32)
+    free_share = max(float(np.mean(k.grid & 1)), 0.05)
+    stream = DrawStream(state, int(n * (2 / free_share + 1) * 1.2) + 64)
+    i, pos = 0, 0
+    while True:
+        i, pos = _init_uniform_loop(out, i, k.grid, k.geo(), _uniform_box(k), stream.values, pos)
+        if i == n:
+            return out, stream.state_after(pos)
+        stream.extend()
+
+
+@njit(**JIT)
+def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
+    pi = np.float32(3.141592654)
+    ox, oy, res, maxy, bru, brv = geo
+    n = P.shape[0]
+    for i in range(start, n):
+        if pos + 36 > draws.size:
+            return i, pos, 0, reinit
+        p0 = pos
+        u1 = cmd[0] - _gauss(sig[0], draws, pos)
+        u2 = cmd[1] - _gauss(sig[1], draws, pos + 12)
+        u3 = cmd[2] - _gauss(sig[2], draws, pos + 24)
+        pos += 36
+        x = (P[i, 0] + u1 * a[i]) - u2 * b[i]
+        y = (P[i, 1] + u1 * b[i]) + u2 * a[i]
+        th = _wrap2pi(u3 + P[i, 2])
+        u, v = _w2m(x, y, ox, oy, res, maxy)
+        if _free(grid, u, v, bru, brv):
+            P[i, 0] = x
+            P[i, 1] = y
+            P[i, 2] = th
+            continue
+        # init_uniform(&particle, 1): draw candidates until one is valid.
+        while True:
+            if pos + 3 > draws.size:
+                return i, p0, 0, reinit  # particle untouched: the caller extends, resumes here
+            ok, cx, cy = _candidate(grid, geo, box, draws, pos)
+            pos += 2
+            if ok:
+                P[i, 0] = cx
+                P[i, 1] = cy
+                P[i, 2] = ((draws[pos] * np.float32(2.0)) * pi) - pi
+                P[i, 3] = np.float32(1.0)
+                pos += 1
+                reinit += 1
+                break
+    return n, pos, 1, reinit
+
+
+def predict(k: MclConstants, particles: np.ndarray, cmd, state: int) -> tuple[int, int]:
+    """predict(particles, cmd) in place. Returns (RNG state after, number re-initialised)."""
+    cmd = np.asarray(cmd, F32).reshape(3)
+    n = particles.shape[0]
+    a = cosf(particles[:, 2])
+    b = sinf(particles[:, 2])
+    stream = DrawStream(state, 36 * n + 256)
+    i, pos, reinit = 0, 0, 0
+    geo, box, sig = k.geo(), _uniform_box(k), _odom_sigma(cmd)
+    while True:
+        i, pos, done, reinit = _predict_loop(
+            particles, a, b, cmd, sig, k.grid, geo, box, stream.values, pos, i, reinit
+        )
+        if done:
+            break
+        stream.extend()
+    return stream.state_after(pos), int(reinit)
+
+
+# ---------------------------------------------------------------------------------------
+# scans
+
+
+def scan2XY(k: MclConstants, ranges) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 8) ranges -> points (..., 8, 3) (x, tanf(angle)*x, 1) and mask (..., 8) uint8."""
+    x = np.asarray(ranges, F32)
+    pts = np.empty(x.shape + (3,), dtype=F32)
+    pts[..., 0] = x
+    pts[..., 1] = k.tan_angles * x
+    pts[..., 2] = F32(1.0)
+    mask = ((x <= MIN_SCAN_RANGE) | (x > MAX_SCAN_RANGE)).astype(np.uint8)
+    return pts, mask
+
+
+def centerLidarPoints(origin, point, cs=None) -> np.ndarray:
+    """Sensor frame -> drone frame: x = (c*px - s*py) + ox, y = (s*px + c*py) + oy, 1."""
+    origin = np.asarray(origin, F32)
+    point = np.asarray(point, F32)
+    if cs is None:
+        c, s = cosf(origin[..., 2]), sinf(origin[..., 2])
+    else:
+        c, s = cs
+    out = np.empty(np.broadcast_shapes(origin.shape, point.shape), dtype=F32)
+    out[..., 0] = (c * point[..., 0] - s * point[..., 1]) + origin[..., 0]
+    out[..., 1] = (s * point[..., 0] + c * point[..., 1]) + origin[..., 1]
+    out[..., 2] = F32(1.0)
+    return out
+
+
+def mergeScans(k: MclConstants, ranges88) -> tuple[np.ndarray, np.ndarray]:
+    """88 ranges -> line scan (..., 32, 3) and mask (..., 32): front middle row, right, back, left."""
+    r = np.asarray(ranges88, F32)
+    line = np.empty(r.shape[:-1] + (32, 3), dtype=F32)
+    mask = np.empty(r.shape[:-1] + (32,), dtype=np.uint8)
+    for j, off in enumerate(MERGE_OFFSETS):
+        pts, m = scan2XY(k, r[..., off : off + 8])
+        cs = (k.origin_cs[j, 0], k.origin_cs[j, 1])
+        line[..., 8 * j : 8 * j + 8, :] = centerLidarPoints(ORIGINS[j], pts, cs)
+        mask[..., 8 * j : 8 * j + 8] = m
+    return line, mask
+
+
+def scan2XYZ(k: MclConstants, ranges64) -> np.ndarray:
+    """Front 8x8 ranges (..., 64) -> grid (..., 64, 3): index v*8+h -> (x, tan(a[h])x, tan(a[7-v])x)."""
+    x = np.asarray(ranges64, F32)
+    xs = x.reshape(x.shape[:-1] + (8, 8))
+    out = np.empty(x.shape[:-1] + (8, 8, 3), dtype=F32)
+    out[..., 0] = xs
+    out[..., 1] = k.tan_angles[None, :] * xs
+    out[..., 2] = k.tan_angles[::-1, None] * xs
+    return out.reshape(x.shape[:-1] + (64, 3))
+
+
+def points2drone(k: MclConstants, pose, point, c, s) -> np.ndarray:
+    """Drone-frame point -> map cell (u, v, 0) for a pose with precomputed c, s."""
+    pose = np.asarray(pose, F32)
+    point = np.asarray(point, F32)
+    x = (c * point[..., 0] - s * point[..., 1]) + pose[..., 0]
+    y = (s * point[..., 0] + c * point[..., 1]) + pose[..., 1]
+    u, v = world2map(k, x, y)
+    return np.stack([u, v, np.zeros_like(u)], axis=-1)
+
+
+def uv2camera(k: MclConstants, uv) -> np.ndarray:
+    """Pixel (u, v, .) -> camera direction (1, -x, 1), x = (u*k1 + v*k2 + k3) / (u*k7 + v*k8 + k9)."""
+    uv = np.asarray(uv, F32)
+    ki = k.k_inv
+    x = (uv[..., 0] * ki[0] + uv[..., 1] * ki[1]) + ki[2]
+    z = (uv[..., 0] * ki[6] + uv[..., 1] * ki[7]) + ki[8]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = x / z
+    out = np.empty(uv.shape[:-1] + (3,), dtype=F32)
+    out[..., 0] = F32(1.0)
+    out[..., 1] = F32(-1.0) * x
+    out[..., 2] = F32(1.0)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# correct
+
+
+@njit(**JIT)
+def _weights_exponent(P, c, s, line, mask, edt, geo):
+    ox, oy, res, maxy, bru, brv = geo
+    n = P.shape[0]
+    out = np.empty(n, dtype=np.float32)
+    for i in range(n):
+        total = np.uint32(0)
+        valid = 0
+        non_valid = 0
+        for j in range(line.shape[0]):
+            if mask[j] == 1:
+                continue
+            x = (c[i] * line[j, 0] - s[i] * line[j, 1]) + P[i, 0]
+            y = (s[i] * line[j, 0] + c[i] * line[j, 1]) + P[i, 1]
+            u, v = _w2m(x, y, ox, oy, res, maxy)
+            # strictly inside: the border cells count as non-valid
+            if u < bru and u > 0 and v < brv and v > 0:
+                d = np.uint32(edt[np.int64(v), np.int64(u)])
+                total += d * d
+                valid += 1
+            else:
+                non_valid += 1
+        tf = ((np.float32(total) * np.float32(40.0)) * np.float32(40.0)) / np.float32(4161600.0)
+        tf += (np.float32(non_valid) * np.float32(5.0)) * np.float32(5.0)
+        out[i] = (np.float32(-0.5) * tf) / np.float32(valid + non_valid)
+    return out
+
+
+def compute_weights(k: MclConstants, particles, line_scan, mask) -> np.ndarray:
+    """Likelihood of the line scan for each particle ((N, 4) -> (N,) float32)."""
+    P = np.ascontiguousarray(particles, F32).reshape(-1, 4)
+    line = np.ascontiguousarray(line_scan, F32)
+    m = np.ascontiguousarray(mask, np.uint8)
+    c = cosf(P[:, 2])
+    s = sinf(P[:, 2])
+    e = _weights_exponent(P, c, s, line, m, k.edt, k.geo())
+    return LIKELIHOOD_PRECOMPUTE * expf(e)
+
+
+def correct(k: MclConstants, particles: np.ndarray, line_scan, mask) -> None:
+    """correct(): w *= compute_weights, in place."""
+    particles[:, 3] *= compute_weights(k, particles, line_scan, mask)
+
+
+# ---------------------------------------------------------------------------------------
+# fuse
+
+
+@njit(inline="always", **JIT)
+def _average_range(box, grid_pts):
+    ranges = np.empty(64, dtype=np.float32)
+    for i in range(64):
+        px = grid_pts[i, 0]
+        py = grid_pts[i, 1]
+        ranges[i] = np.float32(math.sqrt(np.float64(px * px + py * py)))
+    off = np.float32(20.0)
+    blk = np.float32(27.0)
+    min_u = int((box[0] - off) / blk)
+    min_v = int(box[1] / blk)
+    max_u = int((box[2] - off) / blk)
+    max_v = int(box[3] / blk)
+    min_u = max(min_u, 0)
+    min_v = max(min_v, 0)
+    max_u = max(max_u, 0)
+    max_v = max(max_v, 0)
+    beam_num = (max_u - min_u + 1) * (max_v - min_v + 1)
+    avg = np.float32(-1.0)
+    if beam_num > 1:
+        avg = np.float32(0.0)
+        for u in range(min_u, max_u + 1):
+            for v in range(min_v, max_v + 1):
+                idx = v * 8 + u
+                # Past the 64 local ranges the C reads beyond its array (UB, FORMAT §9):
+                # the model treats such a beam as no return.
+                d = ranges[idx] if idx < 64 else np.float32(0.0)
+                if d <= np.float32(0.0001):
+                    beam_num -= 1
+                else:
+                    avg += d
+        if beam_num > 0:
+            avg = avg / np.float32(beam_num)
+        else:
+            avg = np.float32(-1.0)
+    return avg
+
+
+@njit(**JIT)
+def _average_range_rows(boxes, grids):
+    out = np.empty(boxes.shape[0], dtype=np.float32)
+    for i in range(boxes.shape[0]):
+        out[i] = _average_range(boxes[i], grids[i])
+    return out
+
+
+def compute_average_range(boxes, grids) -> np.ndarray:
+    """compute_average_range for rows of boxes (M, 4) (x1, y1, x2, y2) and grids (M, 64, 3)."""
+    b = np.ascontiguousarray(boxes, F32).reshape(-1, 4)
+    g = np.ascontiguousarray(np.broadcast_to(np.asarray(grids, F32), (b.shape[0], 64, 3)))
+    return _average_range_rows(b, g)
+
+
+@njit(inline="always", **JIT)
+def _trace(grid, u0, v0, dx, dy, cls, bru, brv):
+    u = u0 + dx
+    v = v0 + dy
+    count = 0
+    while _free(grid, u, v, bru, brv):
+        count += 1
+        if count > 180:
+            return np.float32(-1.0)
+        if grid[np.int64(_roundf(v)), np.int64(_roundf(u))] & cls:
+            return np.float32(count)
+        u += dx
+        v += dy
+    return np.float32(-1.0)
+
+
+@njit(**JIT)
+def _trace_rows(grid, u, v, dx, dy, cls, bru, brv):
+    out = np.empty(u.size, dtype=np.float32)
+    for i in range(u.size):
+        out[i] = _trace(grid, u[i], v[i], dx[i], dy[i], np.uint16(cls[i]), bru, brv)
+    return out
+
+
+def trace_detection(k: MclConstants, u, v, dx, dy, cls_val) -> np.ndarray:
+    """Ray march from cell (u, v) in steps (dx, dy): step count of the first cell with the
+    class bit, or -1 on leaving free space or after TRACE_TH steps (vectorised over rays)."""
+    arrs = [np.ascontiguousarray(a, F32).reshape(-1) for a in (u, v, dx, dy)]
+    cls = np.ascontiguousarray(cls_val, np.int64).reshape(-1)
+    return _trace_rows(k.grid, *arrs, cls, k.br_u, k.br_v)
+
+
+@dataclass(frozen=True)
+class PreparedDetections:
+    """What fuse prepares once per detection row (C: labels, confidences, boxes, avg_ranges)."""
+
+    n: int  # detNum after the C's (int) -> uint8 conversion, clamped to MAX_DETECT_NUM
+    labels: np.ndarray  # int64 (n,)
+    conf: np.ndarray  # float32 (n,)
+    boxes: np.ndarray  # float32 (n, 4)
+    avg_ranges: np.ndarray  # float32 (n,): compute_average_range / RESOLUTION
+    use: np.ndarray  # uint8 (n,): label valid, localisation class, conf >= threshold
+    cls_val: np.ndarray  # int64 (n,)
+    dir_y: np.ndarray  # float32 (n,): y of uv2camera(box centre); x is 1
+
+
+def prepare_detections(k: MclConstants, grid_pts, det61) -> PreparedDetections:
+    """The per-row preparation of fuse(): det61 is the detection row without its timestamp."""
+    det = np.asarray(det61, F32).reshape(-1)
+    n_raw = det[0]
+    n = int(n_raw) & 0xFF if np.isfinite(n_raw) else 0
+    n = min(n, MAX_DETECT_NUM, (det.size - 1) // SEMANTIC_DATA_SIZE)
+    slots = det[1 : 1 + SEMANTIC_DATA_SIZE * n].reshape(n, SEMANTIC_DATA_SIZE)
+    with np.errstate(invalid="ignore"):
+        labels = np.where(np.isfinite(slots[:, 0]), slots[:, 0], -1).astype(np.int64)
+    conf = slots[:, 5].copy()
+    boxes = np.ascontiguousarray(slots[:, 1:5])
+    avg = compute_average_range(boxes, grid_pts) / k.resolution if n else np.zeros(0, F32)
+    nclass = len(k.conf_th)
+    # Labels outside 0..12 index loc_classes/conf_th out of bounds in the C (UB): skipped.
+    in_range = (labels >= 0) & (labels < nclass)
+    lab = np.where(in_range, labels, 0)
+    use = in_range & (k.loc_classes[lab] != 0) & ~(conf < k.conf_th[lab])
+    center = np.stack(
+        [F32(0.5) * (boxes[:, 0] + boxes[:, 2]), F32(0.5) * (boxes[:, 1] + boxes[:, 3])], axis=1
+    )
+    direction = uv2camera(k, np.concatenate([center, np.zeros((n, 1), F32)], axis=1))
+    return PreparedDetections(
+        n=n,
+        labels=lab,
+        conf=conf,
+        boxes=boxes,
+        avg_ranges=np.ascontiguousarray(avg, F32),
+        use=use.astype(np.uint8),
+        cls_val=k.cls_val[lab].astype(np.int64),
+        dir_y=np.ascontiguousarray(direction[:, 1]),
+    )
+
+
+@njit(**JIT)
+def _semantic_exponent(P, c, s, use, labels, cls_val, dir_y, avg, grid, geo):
+    ox, oy, res, maxy, bru, brv = geo
+    n = P.shape[0]
+    out = np.empty(n, dtype=np.float32)
+    ny = grid.shape[0]
+    nx = grid.shape[1]
+    for i in range(n):
+        dist = np.float32(0.0)
+        mu, mv = _w2m(P[i, 0], P[i, 1], ox, oy, res, maxy)
+        iu = np.int64(mu)
+        iv = np.int64(mv)
+        # A particle off the map would make the C read outside toy_map (UB): no class bits.
+        sval = grid[iv, iu] if (0 <= iu < nx and 0 <= iv < ny) else np.uint16(0)
+        for d in range(use.size):
+            if use[d] == 0:
+                continue
+            cls = cls_val[d]
+            if (sval & cls) != 0 and labels[d] != 1:
+                continue
+            x = (c[i] * np.float32(1.0) - s[i] * dir_y[d]) + P[i, 0]
+            y = (s[i] * np.float32(1.0) + c[i] * dir_y[d]) + P[i, 1]
+            tu, tv = _w2m(x, y, ox, oy, res, maxy)
+            dx = tu - mu
+            dy = tv - mv
+            norm = np.float32(math.sqrt(np.float64(dx * dx + dy * dy)))
+            if norm == 0:
+                continue
+            dx = dx / norm
+            dy = dy / norm
+            ray = _trace(grid, mu, mv, dx, dy, np.uint16(cls), bru, brv)
+            if ray > np.float32(0.0):
+                if avg[d] < np.float32(50.0) and avg[d] > 0.0:
+                    t = (ray - avg[d]) / np.float32(10.0)
+                    dist += t * t
+            else:
+                # C: dist += 9.1, a double add narrowed back to float
+                dist = np.float32(np.float64(dist) + 9.1)
+        out[i] = np.float32(-0.5) * dist
+    return out
+
+
+def compute_weights_semantic(
+    k: MclConstants, particles, prepared: PreparedDetections
+) -> np.ndarray:
+    """Semantic weight factor expf(-0.5*dist) per particle ((N, 4) -> (N,) float32)."""
+    P = np.ascontiguousarray(particles, F32).reshape(-1, 4)
+    c = cosf(P[:, 2])
+    s = sinf(P[:, 2])
+    e = _semantic_exponent(
+        P, c, s, prepared.use, prepared.labels, prepared.cls_val, prepared.dir_y,
+        prepared.avg_ranges, k.grid, k.geo(),
+    )  # fmt: skip
+    return F32(1.0) * expf(e)
+
+
+def fuse(k: MclConstants, particles: np.ndarray, grid_pts, det61) -> int:
+    """fuse(particles, grid, detections) in place: w *= semantic factor. Returns detNum."""
+    prepared = prepare_detections(k, grid_pts, det61)
+    if prepared.n:
+        particles[:, 3] *= compute_weights_semantic(k, particles, prepared)
+    else:
+        # detNum 0: the factor is expf(-0.5f*0) = 1 for every particle; w*1 is w
+        pass
+    return prepared.n
+
+
+# ---------------------------------------------------------------------------------------
+# resample and get_prediction
+
+
+@njit(**JIT)
+def _seq_sum(w):
+    acc = np.float32(0.0)
+    for i in range(w.size):
+        acc += w[i]
+    return acc
+
+
+@njit(**JIT)
+def _normalise_eff(cur):
+    n = cur.shape[0]
+    total = np.float32(0.0)
+    for i in range(n):
+        total += cur[i, 3]
+    for i in range(n):
+        cur[i, 3] = cur[i, 3] / total
+    sq = np.float32(0.0)
+    for i in range(n):
+        sq += cur[i, 3] * cur[i, 3]
+    return np.float32(1.0) / sq
+
+
+@njit(**JIT)
+def _systematic(cur, nxt, r, src):
+    n = cur.shape[0]
+    acc = cur[0, 3]
+    i = 0
+    frac = np.float32(1.0) / np.float32(n)
+    for j in range(n):
+        u = r + np.float32(j) * frac
+        while u > acc and i < n - 1:
+            i += 1
+            acc += cur[i, 3]
+        nxt[j, 0] = cur[i, 0]
+        nxt[j, 1] = cur[i, 1]
+        nxt[j, 2] = cur[i, 2]
+        nxt[j, 3] = np.float32(1.0)
+        src[j] = i
+
+
+@njit(**JIT)
+def _normalize_max(cur):
+    m = np.float32(0.0)
+    for i in range(cur.shape[0]):
+        if cur[i, 3] > m:
+            m = cur[i, 3]
+    for i in range(cur.shape[0]):
+        cur[i, 3] = cur[i, 3] / m
+
+
+def resample(current: np.ndarray, nxt: np.ndarray, state: int) -> tuple[int, int, np.ndarray]:
+    """resample(current, next): normalises current's weights in place; if it resamples, writes
+    next (w = 1) with one RNG draw. Returns (swapped, state after, source index per slot)."""
+    n = current.shape[0]
+    eff = _normalise_eff(current)
+    src = np.arange(n, dtype=np.int64)
+    if eff < EFF_COEFF * F32(n):
+        u, state = lcg.draw(state)
+        r = F32(u) / F32(n)
+        _systematic(current, nxt, r, src)
+        return 1, state, src
+    _normalize_max(current)
+    return 0, state, src
+
+
+@njit(**JIT)
+def _prediction_sums(P, s, c):
+    sw = np.float32(0.0)
+    for i in range(P.shape[0]):
+        sw += P[i, 3]
+    sx = np.float32(0.0)
+    sy = np.float32(0.0)
+    ss = np.float32(0.0)
+    sc = np.float32(0.0)
+    for i in range(P.shape[0]):
+        w = P[i, 3]
+        sx += P[i, 0] * w
+        sy += P[i, 1] * w
+        ss += s[i] * w
+        sc += c[i] * w
+    return sw, sx, sy, ss, sc
+
+
+def sum_weights(particles) -> np.float32:
+    """Sequential binary32 sum of the weights (the C's sum_weights)."""
+    return _seq_sum(np.ascontiguousarray(np.asarray(particles, F32)[:, 3]))
+
+
+def get_prediction(particles: np.ndarray) -> tuple[np.float32, np.float32, np.float32]:
+    """Weighted mean pose (x, y) and atan2f of the weighted sin/cos sums, as the C."""
+    P = np.ascontiguousarray(particles, F32)
+    sw, sx, sy, ss, sc = _prediction_sums(P, sinf(P[:, 2]), cosf(P[:, 2]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return F32(sx / sw), F32(sy / sw), F32(atan2f(ss, sc))
