@@ -105,6 +105,25 @@ class SemanticMap:
     def class_mask(self, class_id: int) -> np.ndarray:
         return (self.grid & (1 << (class_id + 1))) != 0
 
+    def class_id(self, name: str) -> int:
+        """Index of a class by name (case-insensitive); KeyError lists the known names."""
+        lookup = {n.lower(): i for i, n in enumerate(self.class_names)}
+        try:
+            return lookup[name.lower()]
+        except KeyError:
+            raise KeyError(
+                f"unknown class {name!r} (known: {', '.join(self.class_names)})"
+            ) from None
+
+    @property
+    def occupied(self) -> np.ndarray:
+        """The obstacle cells the EDT measures from: exactly where the EDT is 0.
+
+        Not the same as ``~free``: unknown cells (outside the building) are neither free nor
+        obstacles, and the shipped lab EDT is positive there.
+        """
+        return self.edt == 0
+
     @property
     def sha256(self) -> str:
         """Identity of the map content (grid, EDT and geometry), for recordings."""
@@ -161,6 +180,28 @@ class SemanticMap:
             if val is not None:
                 arrays[key] = val
         np.savez_compressed(path, **arrays)
+
+    @classmethod
+    def from_floorplan(
+        cls, yaml_path: str | Path, annotations: str | Path | None = None, **kwargs
+    ) -> SemanticMap:
+        """Build from a ROS map_server YAML + image and semantic boxes (see mapbuild)."""
+        from onboard_model.mapbuild import build_semantic_map
+
+        return build_semantic_map(yaml_path, annotations, **kwargs)
+
+    @classmethod
+    def from_headers(cls, map_h: str | Path, edt_h: str | Path, **kwargs) -> SemanticMap:
+        """Read the firmware's ``map.h``/``edt.h`` (geometry from a template; see cheaders)."""
+        from onboard_model.cheaders import import_map_headers
+
+        return import_map_headers(map_h, edt_h, **kwargs)
+
+    def to_headers(self, outdir: str | Path, *, provenance: bool = True) -> tuple[Path, Path]:
+        """Write the firmware's ``map.h`` and ``edt.h`` into ``outdir``."""
+        from onboard_model.cheaders import export_map_headers
+
+        return export_map_headers(self, outdir, provenance=provenance)
 
     @classmethod
     def lab(cls) -> SemanticMap:

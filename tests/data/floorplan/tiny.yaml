@@ -1,0 +1,8 @@
+# tiny test floor plan: 24 x 16 cells of 0.1 m
+image: tiny.pgm
+resolution: 0.1
+origin: [-1.0, -0.5, 0.0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
+mode: trinary
