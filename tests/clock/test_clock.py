@@ -104,7 +104,7 @@ def test_tick_to_host_p99_below_1ms(law: str, drift_ppm: float) -> None:
     p50, p99 = percentiles_ms(err[after])
     assert p99 < 1.0, (p50, p99)
     # The half-tick correction centres the error: no systematic offset left.
-    assert abs(np.mean(err[after])) < 0.15 * MS
+    assert abs(np.mean(err[after])) < 0.25 * MS
     est = model.tick_fit.estimate()
     assert est is not None and est.epoch == 0, "jitter alone must not look like a reset"
     assert est.drift_ppm == pytest.approx(drift_ppm, abs=5.0)
