@@ -55,6 +55,9 @@ MCL_IMAGE_WIDTH = 256
 MCL_IMAGE_HEIGHT = 192
 MCL_Y_SCALE = MCL_IMAGE_HEIGHT / NET_INPUT_SIZE
 MCL_ROW_SLOTS = 10  # detection rows carry up to 10 boxes
+# The firmware bins sensor columns/rows 0..511 of the VGA frame; the MCL's 256×192 image is
+# the VGA frame scaled by 0.4, so a network pixel (2 sensor pixels) is 0.8 MCL pixels.
+GAP9_WINDOW_TO_MCL_SCALE = 0.8
 
 
 @dataclass(frozen=True)
@@ -214,49 +217,61 @@ def postprocess(
     boxes = out[:4].astype(np.float32, copy=False)
     class_scores = out[4:]
 
+    best = class_scores.max(axis=0)
     if firmware_quantized:
-        q_all = quantize_scores(class_scores)
-        class_ids = np.argmax(q_all, axis=0)
-        best_q = np.take_along_axis(q_all, class_ids[None, :], axis=0)[0]
+        # Quantization is monotonic, so the quantized maximum is the maximum's quantization.
+        best_q = quantize_scores(best)
         candidate = best_q > score_threshold_q(threshold)
-        rank = best_q.astype(np.int64)
-        boxes = dequantize_coords(quantize_coords(boxes))
-        confidences = confidence_from_value(best_q.astype(np.int16) - SCORE_ZERO_POINT)
     else:
-        class_ids = np.argmax(class_scores, axis=0)
-        best = np.take_along_axis(class_scores, class_ids[None, :], axis=0)[0]
         # float32 comparison: a score equal to float32(threshold) is not above it
         candidate = best > np.float32(threshold)
-        rank = best
-        confidences = best
-
     candidate &= np.isfinite(boxes).all(axis=0)
     idx = np.flatnonzero(candidate)
     if idx.size == 0 or max_boxes <= 0:
         return []
-    cx, cy, w, h = (boxes[k, idx].astype(np.float64) for k in range(4))
+    if firmware_quantized:
+        # The firmware's argmax runs on uint8 scores: ties there go to the first class.
+        class_ids = np.argmax(quantize_scores(class_scores[:, idx]), axis=0)
+        rank = best_q[idx].astype(np.int64)
+        confidences = confidence_from_value(best_q[idx].astype(np.int16) - SCORE_ZERO_POINT)
+        cand_boxes = dequantize_coords(quantize_coords(boxes[:, idx])).astype(np.float64)
+    else:
+        class_ids = np.argmax(class_scores[:, idx], axis=0)
+        rank = best[idx]
+        confidences = rank
+        cand_boxes = boxes[:, idx].astype(np.float64)
+    cx, cy, w, h = cand_boxes
     xyxy = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
-    kept = idx[nms(xyxy, rank[idx], iou_threshold=iou_threshold, max_keep=max_boxes)]
+    kept = nms(xyxy, rank, iou_threshold=iou_threshold, max_keep=max_boxes)
     return [
         Detection(
-            class_id=int(class_ids[a]),
-            confidence=float(confidences[a]),
-            cx=float(boxes[0, a]),
-            cy=float(boxes[1, a]),
-            w=float(boxes[2, a]),
-            h=float(boxes[3, a]),
-            anchor=int(a),
+            class_id=int(class_ids[k]),
+            confidence=float(confidences[k]),
+            cx=float(cx[k]),
+            cy=float(cy[k]),
+            w=float(w[k]),
+            h=float(h[k]),
+            anchor=int(idx[k]),
         )
-        for a in kept
+        for k in kept
     ]
 
 
 # --- (a) MCL detection rows --------------------------------------------------------------------
 
 
-def mcl_rows(detections: Sequence[Detection], *, reference_integer: bool = False) -> np.ndarray:
+def mcl_rows(
+    detections: Sequence[Detection],
+    *,
+    x_scale: float = 1.0,
+    y_scale: float = MCL_Y_SCALE,
+    reference_integer: bool = False,
+) -> np.ndarray:
     """``(n, 6)`` float32 rows ``(class, x1, y1, x2, y2, confidence)`` in the MCL's 256×192
-    image.
+    image: network-input x × ``x_scale``, y × ``y_scale`` (default 1 and 192/256, the
+    reference evaluation's mapping of a stretched full-view frame). For input binned by the
+    firmware from its 512×512 sensor window the geometric mapping is
+    :data:`GAP9_WINDOW_TO_MCL_SCALE` on both axes (see docs/detector.md).
 
     ``reference_integer`` reproduces how the offline detection files were made (Nano-SMCL
     ``model/pred2header.py``): left, top, width, height truncated to int, then left/top
@@ -265,19 +280,19 @@ def mcl_rows(detections: Sequence[Detection], *, reference_integer: bool = False
     rows = np.zeros((len(detections), 6), dtype=np.float32)
     for i, d in enumerate(detections):
         if reference_integer:
-            left = int(d.cx - d.w / 2)
-            top = int((d.cy - d.h / 2) * MCL_Y_SCALE)
-            width = int(d.w)
-            height = int(d.h * MCL_Y_SCALE)
+            left = int((d.cx - d.w / 2) * x_scale)
+            top = int((d.cy - d.h / 2) * y_scale)
+            width = int(d.w * x_scale)
+            height = int(d.h * y_scale)
             left, top = max(left, 0), max(top, 0)
             rows[i] = (d.class_id, left, top, left + width, top + height, d.confidence)
         else:
             rows[i] = (
                 d.class_id,
-                d.x1,
-                d.y1 * MCL_Y_SCALE,
-                d.x2,
-                d.y2 * MCL_Y_SCALE,
+                d.x1 * x_scale,
+                d.y1 * y_scale,
+                d.x2 * x_scale,
+                d.y2 * y_scale,
                 d.confidence,
             )
     return rows
@@ -288,11 +303,15 @@ def mcl_detection_row(
     t_ms: float,
     *,
     slots: int = MCL_ROW_SLOTS,
+    x_scale: float = 1.0,
+    y_scale: float = MCL_Y_SCALE,
     reference_integer: bool = False,
 ) -> np.ndarray:
     """The MCL's full detection row: ``[t_ms, n, slots × (class, x1, y1, x2, y2, conf)]``,
     float32, unused slots 0 (the golden ``detections`` layout, 62 floats for 10 slots)."""
-    rows = mcl_rows(detections[:slots], reference_integer=reference_integer)
+    rows = mcl_rows(
+        detections[:slots], x_scale=x_scale, y_scale=y_scale, reference_integer=reference_integer
+    )
     row = np.zeros(2 + 6 * slots, dtype=np.float32)
     row[0] = t_ms
     row[1] = rows.shape[0]
@@ -314,12 +333,17 @@ def encode_results_boxes(detections: Sequence[Detection]) -> np.ndarray:
     if len(detections) > MAX_BOXES:
         raise ValueError(f"a RESULTS frame holds {MAX_BOXES} boxes, got {len(detections)}")
     block = np.zeros((MAX_BOXES, RESULTS_BOX_FIELDS), dtype=np.int8)
-    for i, d in enumerate(detections):
-        if not 0 <= d.class_id <= 127:
-            raise ValueError(f"class id {d.class_id} does not fit the int8 class field")
-        block[i, :4] = quantize_coords(np.array([d.cx, d.cy, d.w, d.h]))
-        block[i, 4] = np.int16(quantize_scores(d.confidence)) - SCORE_ZERO_POINT
-        block[i, 5] = d.class_id
+    n = len(detections)
+    if n == 0:
+        return block
+    class_ids = [d.class_id for d in detections]
+    if not all(0 <= c <= 127 for c in class_ids):
+        raise ValueError(f"class ids {class_ids} do not all fit the int8 class field")
+    geometry = np.array([(d.cx, d.cy, d.w, d.h) for d in detections], dtype=np.float64)
+    scores = np.array([d.confidence for d in detections], dtype=np.float64)
+    block[:n, :4] = quantize_coords(geometry)
+    block[:n, 4] = quantize_scores(scores).astype(np.int16) - SCORE_ZERO_POINT
+    block[:n, 5] = class_ids
     return block
 
 

@@ -63,7 +63,8 @@ def bayer10_from_bytes(data: bytes | bytearray | memoryview, width: int, height:
         raise ImageError(
             f"raw Bayer {width}x{height} needs {expected} bytes (16-bit words), got {len(data)}"
         )
-    return np.frombuffer(bytes(data), dtype="<u2").reshape(height, width).astype(np.uint16)
+    words = np.frombuffer(data, dtype="<u2").reshape(height, width)
+    return words.astype(np.uint16, copy=False)  # a read-only view on little-endian hosts
 
 
 def bin_bayer_bggr(
@@ -92,24 +93,29 @@ def bin_bayer_bggr(
             raise ImageError("raw Bayer words must be in 0..65535")
         raw = raw.astype(np.uint16)
 
-    if height >= FIRMWARE_WINDOW:
-        window = raw[:FIRMWARE_WINDOW, :FIRMWARE_WINDOW]
-    else:
-        window = np.full((FIRMWARE_WINDOW, FIRMWARE_WINDOW), pad_word, dtype=np.uint16)
-        window[:height] = raw[:, :FIRMWARE_WINDOW]
-    # hi << 6 | lo >> 2 of a little-endian word is the word >> 2 (up to 14 bits); the C keeps
-    # it as int until the byte store, which matters for the G sum.
-    msb = window.astype(np.int32) >> 2
-    blue = msb[0::2, 0::2]
-    green = (msb[0::2, 1::2] + msb[1::2, 0::2]) >> 1
-    red = msb[1::2, 1::2]
+    # Real rows available to the window, rounded down to whole 2-row blocks; blocks below
+    # them (a VGA frame's output rows 240..255) read pad_word only, a constant pixel.
+    real_blocks = min(height, FIRMWARE_WINDOW) // 2
+    window = raw[: 2 * real_blocks, :FIRMWARE_WINDOW]
     rgb = np.empty((NET_SIZE, NET_SIZE, 3), dtype=np.uint8)
-    rgb[..., 0] = red & 0xFF
-    rgb[..., 1] = green & 0xFF
-    rgb[..., 2] = blue & 0xFF
+    _bin_blocks(window, rgb[:real_blocks])
+    if real_blocks < NET_SIZE:
+        tail = np.full((2 * (NET_SIZE - real_blocks), FIRMWARE_WINDOW), pad_word, np.uint16)
+        if height % 2 and height < FIRMWARE_WINDOW:
+            tail[0] = raw[height - 1, :FIRMWARE_WINDOW]  # an odd last row pairs with padding
+        _bin_blocks(tail, rgb[real_blocks:])
     if firmware_aliasing:
-        _apply_inplace_aliasing(rgb, int(window[0, 2]))
+        _apply_inplace_aliasing(rgb, int(raw[0, 2]))
     return rgb
+
+
+def _bin_blocks(words: np.ndarray, out: np.ndarray) -> None:
+    # hi << 6 | lo >> 2 of a little-endian word is the word >> 2 (up to 14 bits, which the C
+    # keeps as int until the byte store: the G sum of two such values fits in uint16).
+    msb = words >> 2
+    out[..., 0] = msb[1::2, 1::2]  # the uint8 store keeps the low byte, like the C's
+    out[..., 1] = (msb[0::2, 1::2] + msb[1::2, 0::2]) >> 1
+    out[..., 2] = msb[0::2, 0::2]
 
 
 def _apply_inplace_aliasing(rgb: np.ndarray, word_0_2: int) -> None:

@@ -150,6 +150,8 @@ def test_mcl_rows_scale_y_to_the_192_row_image():
     ref = detpost.mcl_rows([edge], reference_integer=True)
     # left = int(-10) clamped to 0 after width = 41 was taken: x2 = 41, not 31.
     assert ref.tolist() == [[2, 0, 3, 41, 25, 0.25]]
+    window = detpost.mcl_rows([d], x_scale=0.8, y_scale=0.8)
+    assert np.allclose(window, [[10, 64, 76.8, 96, 128, 0.5]], rtol=0, atol=1e-5)
     row = detpost.mcl_detection_row([d, edge], 1234.0)
     assert row.shape == (62,) and row[0] == 1234 and row[1] == 2
     assert np.array_equal(row[2:8], rows[0]) and not row[14:].any()
