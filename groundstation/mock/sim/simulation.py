@@ -10,6 +10,8 @@ Physics runs on a fixed 1 ms grid of true time; a command applies at the current
     sim.apply(decoded_command)               # returns the firmware's result code
     sim.state_estimate(); sim.supervisor_info; sim.vbat; sim.stm32_tick_ms()
 
+Construct with ``Simulation(map=None, config=None)`` (default: the lab map, ``SimConfig()``).
+
 Schedules (all configurable): TIMESTAMP every 10 ms of STM32 time, TOF_MEASUREMENT at 15 Hz of
 STM32 time, camera exposures at 5 Hz of GAP9 time with the detections (and the GAP9's RESULTS)
 ready ``camera.latency_s`` later.
@@ -20,6 +22,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,12 +42,13 @@ from .events import (
     TrueState,
 )
 from .gap9 import Gap9, Gap9Config
-from .patterns import LAB_START, Pattern, make_pattern
+from .patterns import LAB_START, Pattern, TrajectoryPattern, make_pattern
 from .tof import TofConfig, TofModel
 from .vehicle import OdometryConfig, Vehicle, VehicleConfig
 
 # order of simultaneous happenings: the GAP9 takes a ToF frame before a camera result
 _ORDER_TIMESTAMP, _ORDER_TOF, _ORDER_EXPOSURE, _ORDER_CAMERA_READY = range(4)
+FRAME_SIZE = 210
 
 
 @dataclass(frozen=True)
@@ -90,11 +94,14 @@ class SimConfig:
 class Simulation:
     """One simulated Crazyflie + GAP9 deck in a map, stepped by its caller."""
 
-    def __init__(self, config: SimConfig | None = None) -> None:
+    def __init__(self, map: SemanticMap | None = None, config: SimConfig | None = None) -> None:
         self.config = cfg = config or SimConfig()
         if cfg.frame_angle_unit not in ("deg", "rad"):
             raise ValueError("frame_angle_unit must be 'deg' or 'rad'")
-        self.map = cfg.map if cfg.map is not None else SemanticMap.lab()
+        if map is not None:
+            self.map = map
+        else:
+            self.map = cfg.map if cfg.map is not None else SemanticMap.lab()
         seeds = np.random.SeedSequence(cfg.seed).spawn(5)
         self._rng_odometry, self._rng_tof, self._rng_camera, self._rng_clock, self._rng_v = (
             np.random.default_rng(s) for s in seeds
@@ -312,6 +319,62 @@ class Simulation:
             self._results_for_stm32 = None
         return result
 
+    def start_pattern(self, name: str) -> None:
+        """Switch to scripted flight now: ``hover``, ``square`` (both from where the drone
+        is) or ``tour`` (from the lab tour's start), or a CSV trajectory path. The drone is
+        put on the floor at the pattern's start pose first."""
+        v = self.vehicle
+        self._start_script(make_pattern(name, self.map, (v.x, v.y, v.yaw)))
+
+    def start_trajectory(self, trajectory: str | Pattern) -> None:
+        """Switch to scripted flight along a CSV trajectory file (t,x,y,z,yaw) or a pattern."""
+        if isinstance(trajectory, str | bytes) or hasattr(trajectory, "__fspath__"):
+            self._start_script(TrajectoryPattern.from_csv(trajectory))
+        else:
+            self._start_script(trajectory)
+
+    def _start_script(self, pattern: Pattern) -> None:
+        v = self.vehicle
+        x, y, _, yaw = pattern.pose_at(0.0)
+        if v.collides(x, y):
+            raise ValueError(f"pattern starts in a non-free cell ({x:.2f}, {y:.2f})")
+        v.x, v.y, v.yaw = x, y, yaw
+        v.start_script(pattern, self.t)
+
+    @property
+    def scripted(self) -> bool:
+        return self.vehicle.scripted
+
+    @property
+    def last_arm_result(self) -> tuple[bool, bool]:
+        """(success, is_armed) of the last Arm command, for the supervisor reply."""
+        return self.vehicle.last_arm_result
+
+    @property
+    def last_recover_result(self) -> tuple[bool, bool]:
+        """(success, is_recovered) of the last Recover command."""
+        return self.vehicle.last_recover_result
+
+    def inject_frame(self, frame: bytes) -> bool:
+        """HIL: a raw 210-byte GAP9 frame sent up by the ground reaches the GAP9 now.
+
+        TIMESTAMP and TOF_MEASUREMENT frames are fed to the GAP9 (DESIGN 2.1 layout); anything
+        else (wrong size or markers, other commands) is ignored and False returned. Checksums
+        are not checked here: the GAP9 firmware's own check is the model's business.
+        """
+        if len(frame) != FRAME_SIZE or frame[0] != 0x53 or frame[FRAME_SIZE - 1] != 0x45:
+            return False
+        (tick,) = struct.unpack_from("<I", frame, 2)
+        if frame[1] == 0:
+            self.inject_timestamp(tick)
+            return True
+        if frame[1] == 1:
+            est = np.frombuffer(frame, dtype="<f4", count=6, offset=6).astype(np.float32)
+            ranges = np.frombuffer(frame, dtype="<u2", count=88, offset=30).astype(np.uint16)
+            self.inject_tof(tick, est, ranges)
+            return True
+        return False
+
     def inject_timestamp(self, tick_ms: int) -> None:
         """HIL: a TIMESTAMP frame from the ground reaches the GAP9 now."""
         self._last_injection_t = self.t
@@ -325,7 +388,7 @@ class Simulation:
         rng = np.asarray(ranges_mm, dtype=np.uint16).reshape(88)
         self.gap9.on_tof(int(tick_ms), est, rng)
 
-    def clock_step(self, device: str, delta_s: float) -> None:
+    def step_clock(self, device: str, delta_s: float) -> None:
         """Fault: step the ``"stm32"`` or ``"gap9"`` clock by ``delta_s`` from now on."""
         clock = {"stm32": self.clocks.stm32, "gap9": self.clocks.gap9}[device]
         clock.step(self.t, delta_s)
