@@ -1,0 +1,340 @@
+"""The onboard MCL filter (``OnboardMcl``) with its two drivers over the same kernels.
+
+* ``offline(inputs)`` reproduces the firmware's file-driven loop ``test_sequential_from_file``
+  (sequential build, FORMAT.md §6) and yields every event: init, predict, correct, fuse,
+  resample. It is golden-checked against the C traces event by event.
+* ``on_tof`` / ``on_detections`` are the live driver: one call per TOF_MEASUREMENT frame and
+  per camera result, as ``update_tof_async`` / ``update_camera_async`` in smcl.c. Two
+  profiles (DESIGN 6): ``intended`` applies the offline loop's semantics frame by frame,
+  ``deployed`` reproduces the published live path with its defects (docs/firmware-defects.md).
+
+How a live stream maps onto the offline loop (docs/onboard-model.md): feeding the offline rows
+as ToF frames in row order (ranges in whole millimetres, odometry x, y, z, roll, pitch, yaw)
+and each detection row right after the ToF frame of the row at which the offline loop fuses
+it (``offline_schedule``) reproduces the offline events exactly in the ``intended`` profile.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels as K
+from .kernels import F32, MclConstants
+
+__all__ = [
+    "Event",
+    "EVENT_KINDS",
+    "PROFILES",
+    "OnboardMcl",
+    "offline_schedule",
+    "detection_rows_from_results",
+    "particles_sha256",
+    "RESULTS_BOX_SCALE",
+    "RESULTS_CONF_SCALE",
+]
+
+#: Event kinds in the order of the trace legend (FORMAT.md §5: 0 init ... 4 resample).
+EVENT_KINDS: tuple[str, ...] = ("init", "predict", "correct", "fuse", "resample")
+PROFILES: tuple[str, ...] = ("intended", "deployed")
+
+#: postprocess() in smcl.c: box fields are int8 network outputs times this (256-px input).
+RESULTS_BOX_SCALE = F32(4.14939484)
+#: ... and the confidence is (score - 128) times this.
+RESULTS_CONF_SCALE = F32(0.00787402)
+
+_INF = F32(np.inf)
+_MM_PER_M = F32(1000.0)
+
+
+def particles_sha256(particles: np.ndarray) -> str:
+    """FORMAT.md §5 hash: N records of four little-endian binary32 (x, y, theta, w)."""
+    return hashlib.sha256(np.ascontiguousarray(particles, dtype="<f4").tobytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Event:
+    """One filter event, as in the golden traces (FORMAT.md §5).
+
+    ``prediction`` and ``cmd`` hold binary32 values (as Python floats, exactly). ``aux`` is the
+    masked count for a correct, detNum for a fuse, the swapped flag for a resample, else 0.
+    The particle array after the event is kept as a private snapshot; ``sha256()`` hashes it
+    only when asked.
+    """
+
+    kind: str
+    row: int
+    det_row: int
+    rng: int
+    prediction: tuple[float, float, float] | None
+    cmd: tuple[float, float, float] | None
+    aux: int
+    _particles: np.ndarray = field(repr=False, compare=False)
+
+    @property
+    def kind_index(self) -> int:
+        return EVENT_KINDS.index(self.kind)
+
+    @property
+    def particles(self) -> np.ndarray:
+        """The (N, 4) float32 particle array right after the event (read-only copy)."""
+        view = self._particles.view()
+        view.flags.writeable = False
+        return view
+
+    def sha256(self) -> str:
+        return particles_sha256(self._particles)
+
+
+def _f32_tuple(values) -> tuple[float, float, float]:
+    return tuple(float(F32(v)) for v in values)  # type: ignore[return-value]
+
+
+def detection_rows_from_results(boxes, profile: str = "intended") -> np.ndarray:
+    """Fuse slots (class, a, b, c, d, conf) from RESULTS boxes, as the GAP9 computes them.
+
+    ``boxes`` is (k, 6) int8 in the RESULTS frame order (x, y, w, h, confidence, class), x and
+    y the box centre, all in units of RESULTS_BOX_SCALE px. In the ``deployed`` profile the
+    slots are what postprocess() writes, (x - w/2, y - w/2, w, h), which fuse then reads as
+    (x1, y1, x2, y2); in ``intended`` they are the box corners (x - w/2, y - h/2, x + w/2,
+    y + h/2).
+    """
+    b = np.asarray(boxes, dtype=np.int8).reshape(-1, 6).astype(F32)
+    x, y, w, h = (RESULTS_BOX_SCALE * b[:, i] for i in range(4))
+    conf = RESULTS_CONF_SCALE * b[:, 4]
+    cls = b[:, 5]
+    half_w = w / F32(2)
+    if profile == "deployed":
+        cols = (cls, x - half_w, y - half_w, w, h, conf)
+    elif profile == "intended":
+        half_h = h / F32(2)
+        cols = (cls, x - half_w, y - half_h, x + half_w, y + half_h, conf)
+    else:
+        raise ValueError(f"unknown profile {profile!r}")
+    return np.stack(cols, axis=1).astype(F32)
+
+
+def _camera_time(detections: np.ndarray, index: int) -> np.float32:
+    # Guard (FORMAT §9): a detection row past the end reads as +infinity.
+    return F32(detections[index, 0]) if index < detections.shape[0] else _INF
+
+
+def offline_schedule(inputs: Mapping[str, np.ndarray]) -> list[tuple[str, int]]:
+    """The order in which the offline loop consumes rows: ("tof", i) and ("det", d) items.
+
+    ("det", d) follows ("tof", i) when detection row d is fused at row i. Detection rows the
+    loop skips (stamped before the first scan row, or never within 66 ms of a scan row) do
+    not appear. This is the live order that reproduces the offline events.
+    """
+    scan = np.asarray(inputs["scan"], F32)
+    dets = np.asarray(inputs["detections"], F32).reshape(-1, 62)
+    out: list[tuple[str, int]] = []
+    cam = 0
+    t_cam = _camera_time(dets, cam)
+    if scan.shape[0]:
+        while t_cam - scan[0, 0] < 0:
+            cam += 1
+            t_cam = _camera_time(dets, cam)
+    for i in range(scan.shape[0]):
+        out.append(("tof", i))
+        if abs(t_cam - scan[i, 0]) < F32(66.0):
+            out.append(("det", cam))
+            cam += 1
+            t_cam = _camera_time(dets, cam)
+    return out
+
+
+class OnboardMcl:
+    """The firmware's semantic MCL, bit-exact (sequential build).
+
+    ``map``: a SemanticMap (default: the lab map). ``particle_num``: PARTICLE_NUM. ``seed``:
+    the initial ``random_int``. ``profile``: ``intended`` or ``deployed`` (live driver only;
+    ``offline`` always follows the file-driven loop).
+    """
+
+    def __init__(
+        self,
+        map=None,  # noqa: A002 - the name other callers use
+        particle_num: int = 4096,
+        seed: int = 13,
+        profile: str = "intended",
+    ) -> None:
+        if profile not in PROFILES:
+            raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+        if particle_num < 1:
+            raise ValueError("particle_num must be >= 1")
+        if map is None:
+            from .map import SemanticMap
+
+            map = SemanticMap.lab()
+        self.map = map
+        self.constants = MclConstants.from_map(map)
+        self.particle_num = int(particle_num)
+        self.seed = int(seed) & 0xFFFFFFFF
+        self.profile = profile
+        self.init_event = self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, *, offline: bool = False) -> Event:
+        """Re-initialise (init_uniform from the seed) and return the init event."""
+        self._rng = self.seed
+        self._cur, self._rng = K.init_uniform(self.constants, self.particle_num, self._rng)
+        self._nxt = np.zeros_like(self._cur)
+        self._init_odom = True
+        self._p_prev = np.zeros(3, dtype=F32)
+        self._deployed = self.profile == "deployed" and not offline
+        self._ranges = np.zeros(88, dtype=F32)  # input_scan_live + 1: zero until a frame
+        self._det61 = np.zeros(61, dtype=F32)  # detection_input_live
+        self._tof_frames = 0
+        self._camera_results = 0
+        self.last_detection_t_ms: float | None = None
+        if self._deployed:
+            # init_system(): init_uniform only; step = fusion = 0 and pred is zero-initialised.
+            self._step, self._fusion = 0, 0
+            self._pred: tuple[float, float, float] = (0.0, 0.0, 0.0)
+            return self._event("init", -1, -1, None, None, 0)
+        self._step, self._fusion = 1, 2
+        self._pred = _f32_tuple(K.get_prediction(self._cur))
+        return self._event("init", -1, -1, self._pred, None, 0)
+
+    @property
+    def prediction(self) -> tuple[float, float, float]:
+        """The last computed pose estimate (x, y, yaw), binary32 values."""
+        return self._pred
+
+    @property
+    def particles(self) -> np.ndarray:
+        """The active particle array (N, 4) float32 (a read-only view)."""
+        view = self._cur.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def rng_state(self) -> int:
+        return int(self._rng)
+
+    def _event(self, kind, row, det_row, pred, cmd, aux) -> Event:
+        return Event(
+            kind, int(row), int(det_row), int(self._rng), pred, cmd, int(aux), self._cur.copy()
+        )
+
+    # ------------------------------------------------------------------ steps
+    def _resample(self) -> int:
+        swapped, self._rng, _ = K.resample(self._cur, self._nxt, self._rng)
+        if swapped:
+            self._cur, self._nxt = self._nxt, self._cur
+        return swapped
+
+    def _tof_step(self, odom: np.ndarray, height: np.float32, ranges88: np.ndarray, row: int):
+        """update_tof_async / steps 3a-3b of the offline loop. odom = (x, y, yaw) float32."""
+        events: list[Event] = []
+        if K.MIN_HEIGHT <= height <= K.MAX_HEIGHT:
+            if self._init_odom:
+                self._p_prev = odom.copy()
+                self._init_odom = False
+            else:
+                d = self._p_prev - odom  # binary32, no angle wrapping (as the C)
+                dist = math.sqrt(float(d[0] * d[0] + d[1] * d[1]))  # sqrt in double
+                if dist > float(K.TRIGGER_DIST) or abs(float(d[2])) > float(K.TRIGGER_ANG):
+                    cmd = K.backward(self._p_prev, odom)
+                    self._rng, _ = K.predict(self.constants, self._cur, cmd, self._rng)
+                    self._p_prev = odom.copy()
+                    self._step = 1
+                    self._pred = _f32_tuple(K.get_prediction(self._cur))
+                    events.append(self._event("predict", row, -1, self._pred, _f32_tuple(cmd), 0))
+        if self._step == 1 and self._fusion > 2:
+            line, mask = K.mergeScans(self.constants, ranges88)
+            masked = int(mask.sum()) & 0xFF  # uint8_t accumulator
+            if masked < K.MASK_TH:
+                K.correct(self.constants, self._cur, line, mask)
+                events.append(self._event("correct", row, -1, None, None, masked))
+                swapped = self._resample()
+                self._step = 0
+                self._pred = _f32_tuple(K.get_prediction(self._cur))
+                events.append(self._event("resample", row, -1, self._pred, None, swapped))
+        return events
+
+    def _fuse_step(self, ranges64: np.ndarray, det61: np.ndarray, row: int, det_row: int):
+        """update_camera_async / step 3c of the offline loop."""
+        grid = K.scan2XYZ(self.constants, ranges64)
+        det_num = K.fuse(self.constants, self._cur, grid, det61)
+        events = [self._event("fuse", row, det_row, None, None, det_num)]
+        swapped = self._resample()
+        self._pred = _f32_tuple(K.get_prediction(self._cur))
+        events.append(self._event("resample", row, det_row, self._pred, None, swapped))
+        if not self._deployed:
+            self._fusion = (self._fusion + 1) & 0xFFFF  # the published live path never does
+        return events
+
+    # ------------------------------------------------------------------ offline
+    def offline(self, inputs: Mapping[str, np.ndarray]) -> Iterator[Event]:
+        """Run test_sequential_from_file on ``inputs`` (odom, scan, detections; FORMAT §4)
+        from a fresh init, yielding every event. Afterwards the filter holds the state at the
+        end of the run (offline semantics); call ``reset()`` before live use."""
+        odom = np.asarray(inputs["odom"], F32).reshape(-1, 7)
+        scan = np.asarray(inputs["scan"], F32).reshape(-1, 89)
+        dets = np.asarray(inputs["detections"], F32).reshape(-1, 62)
+        yield self.reset(offline=True)
+        cam = 0
+        t_cam = _camera_time(dets, cam)
+        if scan.shape[0]:
+            while t_cam - scan[0, 0] < 0:
+                cam += 1
+                t_cam = _camera_time(dets, cam)
+        for i in range(scan.shape[0]):
+            pose = np.array([odom[i, 1], odom[i, 2], odom[i, 6]], dtype=F32)
+            yield from self._tof_step(pose, odom[i, 3], scan[i, 1:89], i)
+            if abs(t_cam - scan[i, 0]) < F32(66.0):
+                yield from self._fuse_step(scan[i, 1:65], dets[cam, 1:62], i, cam)
+                cam += 1
+                t_cam = _camera_time(dets, cam)
+
+    # ------------------------------------------------------------------ live
+    def on_tof(
+        self, tick_ms: int, odometry: Sequence[float], ranges_mm: Sequence[int]
+    ) -> list[Event]:
+        """One TOF_MEASUREMENT frame: odometry (x, y, z, roll, pitch, yaw) and 88 ranges in mm
+        (front 8x8 row-major, right, back, left). Returns the events it caused."""
+        od = np.asarray(odometry, dtype=F32).reshape(6)
+        mm = np.asarray(ranges_mm).reshape(88)
+        if np.any(mm < 0) or np.any(mm > 0xFFFF):
+            raise ValueError("ranges_mm must be uint16 values")
+        row = self._tof_frames
+        self._tof_frames += 1
+        if self._deployed:
+            # spi_decode_tof_measurement: memcpy of the six floats to input_odom_live[0..5]
+            # (the MCL reads [1], [2], [6] and [3]; [6] is never written, so 0) and the 88
+            # ranges as float millimetres to input_scan_live[0..87], read from +1.
+            pose = np.array([od[1], od[2], 0.0], dtype=F32)
+            height = od[3]
+            self._ranges = np.zeros(88, dtype=F32)
+            self._ranges[:87] = mm[1:88].astype(F32)
+        else:
+            pose = np.array([od[0], od[1], od[5]], dtype=F32)
+            height = od[2]
+            self._ranges = mm.astype(F32) / _MM_PER_M  # binary32 division, as intended
+        return self._tof_step(pose, height, self._ranges, row)
+
+    def on_detections(self, t_ms: float, rows, det_row: int | None = None) -> list[Event]:
+        """One camera result: ``rows`` (n, 6) float32 slots (class, x1, y1, x2, y2, conf) in
+        the 256x192 image (at most 10 used). Fuses with the latest ToF front grid, then
+        resamples. ``det_row`` labels the events (default: the count of camera results)."""
+        r = np.asarray(rows, dtype=F32).reshape(-1, 6)[: K.MAX_DETECT_NUM]
+        if self._deployed:
+            # postprocess() only rewrites detection_input_live when it keeps a box: with no
+            # box the previous count and slots stay (stale) and are fused again.
+            if r.shape[0]:
+                self._det61[0] = F32(r.shape[0])
+                self._det61[1 : 1 + 6 * r.shape[0]] = r.reshape(-1)
+        else:
+            self._det61 = np.zeros(61, dtype=F32)
+            self._det61[0] = F32(r.shape[0])
+            self._det61[1 : 1 + 6 * r.shape[0]] = r.reshape(-1)
+        label = self._camera_results if det_row is None else int(det_row)
+        self._camera_results += 1
+        self.last_detection_t_ms = float(t_ms)
+        return self._fuse_step(self._ranges[:64], self._det61, self._tof_frames - 1, label)
