@@ -5,7 +5,7 @@ VGA Bayer bytes → binned 256×256 RGB), inference (incl. the float conversion)
 from __future__ import annotations
 
 import time
-from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -29,9 +29,9 @@ def _vga_bayer_bytes(rgb: np.ndarray) -> bytes:
 
 
 def _sample_rgb() -> np.ndarray:
-    # The benchmark runs from the repository; the sample frame lives with the tests.
-    path = resources.files("onboard_model").joinpath("..", "tests", "data")
-    data = path.joinpath("sample_gap9_input_256x256_rgb.bin").read_bytes()
+    # Benchmarks run from the repository; the sample frame lives with the tests.
+    path = Path(__file__).resolve().parents[1] / "tests" / "data"
+    data = (path / "sample_gap9_input_256x256_rgb.bin").read_bytes()
     return imageprep.gap9_rgb_from_bytes(data)
 
 
