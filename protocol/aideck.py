@@ -124,7 +124,8 @@ class AideckReassembler:
             try:
                 header = decode_header(data)
             except DecodeError as exc:
-                if self._discarding:
+                # Stray image bytes are reported once per run; a broken header always.
+                if self._discarding and isinstance(exc, MagicError):
                     self.stats.bytes_dropped += n
                     return []
                 self._discarding = True

@@ -1,0 +1,1 @@
+"""Tests of the GAP9 / NINA half of the protocol library."""
