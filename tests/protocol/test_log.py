@@ -471,3 +471,14 @@ def test_fp16_decodes_like_ieee_half() -> None:
     assert layout.decode(raw).values == (1.0,)
     raw_inf = b"\x01\x00\x00\x00" + bytes.fromhex("007c")
     assert math.isinf(layout.decode(raw_inf).values[0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 15), st.integers(0, 3), st.binary(max_size=30))
+def test_fuzz_packet_dispatch(port: int, channel: int, data: bytes) -> None:
+    pkt = CrtpPacket(port, channel, data)
+    for decode in (log.decode_request, lambda p: log.decode_reply(p, {1: POSE, 2: _MIXED})):
+        try:
+            decode(pkt)
+        except DecodeError:
+            pass
