@@ -220,7 +220,7 @@ def postprocess(
     best = class_scores.max(axis=0)
     if firmware_quantized:
         # Quantization is monotonic, so the quantized maximum is the maximum's quantization.
-        best_q = quantize_scores(best)
+        best_q = quantize_scores(np.nan_to_num(best, nan=0.0))
         candidate = best_q > score_threshold_q(threshold)
     else:
         # float32 comparison: a score equal to float32(threshold) is not above it
@@ -231,7 +231,7 @@ def postprocess(
         return []
     if firmware_quantized:
         # The firmware's argmax runs on uint8 scores: ties there go to the first class.
-        class_ids = np.argmax(quantize_scores(class_scores[:, idx]), axis=0)
+        class_ids = np.argmax(quantize_scores(np.nan_to_num(class_scores[:, idx], nan=0.0)), axis=0)
         rank = best_q[idx].astype(np.int64)
         confidences = confidence_from_value(best_q[idx].astype(np.int16) - SCORE_ZERO_POINT)
         cand_boxes = dequantize_coords(quantize_coords(boxes[:, idx])).astype(np.float64)
@@ -341,6 +341,8 @@ def encode_results_boxes(detections: Sequence[Detection]) -> np.ndarray:
         raise ValueError(f"class ids {class_ids} do not all fit the int8 class field")
     geometry = np.array([(d.cx, d.cy, d.w, d.h) for d in detections], dtype=np.float64)
     scores = np.array([d.confidence for d in detections], dtype=np.float64)
+    if not (np.isfinite(geometry).all() and np.isfinite(scores).all()):
+        raise ValueError("boxes and confidences must be finite to encode")
     block[:n, :4] = quantize_coords(geometry)
     block[:n, 4] = quantize_scores(scores).astype(np.int16) - SCORE_ZERO_POINT
     block[:n, 5] = class_ids

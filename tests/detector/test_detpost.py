@@ -104,6 +104,9 @@ def test_shape_handling():
     bad = out.copy()
     bad[0, 3] = np.nan
     assert postprocess(bad) == []
+    nan_score = make_output((3, 50, 50, 20, 20, 1, 0.5), (9, 150, 50, 20, 20, 2, 0.6))
+    nan_score[4 + 5, 9] = np.nan
+    assert [d.anchor for d in postprocess(nan_score, firmware_quantized=True)] == [3]
 
 
 @pytest.mark.parametrize("seed", range(25))
@@ -171,6 +174,10 @@ def test_results_encoding_known_values():
     assert detpost.results_boxes_bytes([d]) == block.tobytes()
     with pytest.raises(ValueError):
         detpost.encode_results_boxes([d] * 6)
+    with pytest.raises(ValueError):
+        detpost.encode_results_boxes([Detection(1, float("nan"), 1, 2, 3, 4)])
+    with pytest.raises(ValueError):
+        detpost.encode_results_boxes([Detection(200, 0.5, 1, 2, 3, 4)])
 
 
 @settings(max_examples=200, deadline=None)
