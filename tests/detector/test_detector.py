@@ -173,3 +173,18 @@ def test_worker_survives_bad_frames_and_callback_errors(detector: Detector, samp
     assert isinstance(results[0].error, ImageError) and results[0].detections == ()
     assert results[2].error is None and results[2].detections
     assert worker.stats.errors == 1 and worker.stats.processed == 3
+
+
+def test_worker_stop_finishes_the_frame_in_flight(detector: Detector, sample: np.ndarray):
+    results: list[DetectorResult] = []
+    worker = DetectorWorker(detector, results.append).start()
+    assert worker.submit(sample, tag=1)
+    worker.stop()
+    assert [r.tag for r in results] == [1] and results[0].detections
+    with pytest.raises(RuntimeError):
+        worker.submit(sample)
+    # It can be started again after a stop.
+    worker.start()
+    assert worker.submit(sample, tag=2)
+    worker.stop()
+    assert [r.tag for r in results] == [1, 2]
