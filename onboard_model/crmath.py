@@ -106,17 +106,36 @@ def resolve_exact(name: str, args: tuple[float, ...], guess: np.float32) -> np.f
 
 def round_to_f32(name: str, y64: np.ndarray, *args: np.ndarray) -> np.ndarray:
     """Round binary64 results of ``name`` to binary32, fixing the near-midpoint cases exactly."""
-    y64 = np.asarray(y64, dtype=_F64)
+    y64 = np.array(y64, dtype=_F64, copy=None, order="C")  # keeps 0-d arrays 0-d
     with np.errstate(over="ignore", invalid="ignore"):
         out = y64.astype(_F32)
-    hard = near_midpoint(y64)
-    if hard.any():
-        idx = np.flatnonzero(hard)
-        flat_out = out.reshape(-1)
-        flat_args = [np.broadcast_to(a, y64.shape).reshape(-1) for a in args]
-        for k in idx:
-            flat_out[k] = resolve_exact(name, tuple(a[k] for a in flat_args), flat_out[k])
+    # Fast screen on the bits: for a result in the binary32 normal range the rounding drops
+    # the low 29 of binary64's 52 mantissa bits, and the midpoint is exactly 2^28 there.
+    # Results outside that range (0, subnormal, inf, NaN) go to the generic test.
+    bits = y64.view(np.uint64)
+    low = bits & _LOW29
+    exponent = (bits >> np.uint64(52)) & np.uint64(0x7FF)
+    with np.errstate(over="ignore"):  # unsigned wrap-around is the point of the range test
+        suspicious = (low - _NEAR_LO) < _NEAR_WIDTH
+        suspicious |= (exponent - _EXP_LO) > _EXP_SPAN
+    if suspicious.any():
+        idx = np.flatnonzero(suspicious)
+        hard = idx[near_midpoint(y64.reshape(-1)[idx])]
+        if hard.size:
+            flat_out = out.reshape(-1)
+            flat_args = [np.broadcast_to(a, y64.shape).reshape(-1) for a in args]
+            for k in hard:
+                flat_out[k] = resolve_exact(name, tuple(a[k] for a in flat_args), flat_out[k])
     return out
+
+
+# Bit-screen constants: MIDPOINT_TOLERANCE relative is 2^12 binary64 ulps around 2^28.
+_TOL_ULPS = 2**12
+_LOW29 = np.uint64(2**29 - 1)
+_NEAR_LO = np.uint64(2**28 - _TOL_ULPS)
+_NEAR_WIDTH = np.uint64(2 * _TOL_ULPS + 1)
+_EXP_LO = np.uint64(1023 - 126)  # biased binary64 exponent of 2^-126
+_EXP_SPAN = np.uint64(127 + 126)  # up to 2^127
 
 
 def _as_f32(x) -> np.ndarray:

@@ -239,10 +239,10 @@ class DrawStream:
 
     def __init__(self, state: int, expected: int) -> None:
         self.start_state = int(state)
-        self.values, _ = lcg.stream(self.start_state, max(int(expected), 64))
+        self.values = lcg.stream_values(self.start_state, max(int(expected), 64))
 
     def extend(self) -> None:
-        self.values, _ = lcg.stream(self.start_state, 2 * self.values.size)
+        self.values = lcg.stream_values(self.start_state, 2 * self.values.size)
 
     def state_after(self, consumed: int) -> int:
         return lcg.jump(self.start_state, consumed)
@@ -485,12 +485,20 @@ def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
     return n, pos, 1, reinit
 
 
-def predict(k: MclConstants, particles: np.ndarray, cmd, state: int) -> tuple[int, int]:
-    """predict(particles, cmd) in place. Returns (RNG state after, number re-initialised)."""
+def _trig(particles: np.ndarray, trig) -> tuple[np.ndarray, np.ndarray]:
+    """(cosf, sinf) of the headings, or the caller's precomputed pair of the same values."""
+    if trig is None:
+        return cosf(particles[:, 2]), sinf(particles[:, 2])
+    return trig
+
+
+def predict(k: MclConstants, particles: np.ndarray, cmd, state: int, trig=None) -> tuple[int, int]:
+    """predict(particles, cmd) in place. Returns (RNG state after, number re-initialised).
+
+    ``trig``: optional (cosf, sinf) of the headings before the call (saves recomputing)."""
     cmd = np.asarray(cmd, F32).reshape(3)
     n = particles.shape[0]
-    a = cosf(particles[:, 2])
-    b = sinf(particles[:, 2])
+    a, b = _trig(particles, trig)
     stream = DrawStream(state, 36 * n + 256)
     i, pos, reinit = 0, 0, 0
     geo, box, sig = k.geo(), _uniform_box(k), _odom_sigma(cmd)
@@ -615,20 +623,19 @@ def _weights_exponent(P, c, s, line, mask, edt, geo):
     return out
 
 
-def compute_weights(k: MclConstants, particles, line_scan, mask) -> np.ndarray:
+def compute_weights(k: MclConstants, particles, line_scan, mask, trig=None) -> np.ndarray:
     """Likelihood of the line scan for each particle ((N, 4) -> (N,) float32)."""
     P = np.ascontiguousarray(particles, F32).reshape(-1, 4)
     line = np.ascontiguousarray(line_scan, F32)
     m = np.ascontiguousarray(mask, np.uint8)
-    c = cosf(P[:, 2])
-    s = sinf(P[:, 2])
+    c, s = _trig(P, trig)
     e = _weights_exponent(P, c, s, line, m, k.edt, k.geo())
     return LIKELIHOOD_PRECOMPUTE * expf(e)
 
 
-def correct(k: MclConstants, particles: np.ndarray, line_scan, mask) -> None:
+def correct(k: MclConstants, particles: np.ndarray, line_scan, mask, trig=None) -> None:
     """correct(): w *= compute_weights, in place."""
-    particles[:, 3] *= compute_weights(k, particles, line_scan, mask)
+    particles[:, 3] *= compute_weights(k, particles, line_scan, mask, trig)
 
 
 # ---------------------------------------------------------------------------------------
@@ -690,14 +697,20 @@ def compute_average_range(boxes, grids) -> np.ndarray:
 
 @njit(inline="always", **JIT)
 def _trace(grid, u0, v0, dx, dy, cls, bru, brv):
+    # The C tests is_valid2D (bounds, then bit 0 of the cell) and then reads the same cell
+    # again for the class bits; one read serves both. Inside the bounds u, v >= 0, so
+    # roundf is floor(x + 0.5) (exact in binary64) and truncation does the floor.
     u = u0 + dx
     v = v0 + dy
     count = 0
-    while _free(grid, u, v, bru, brv):
+    while u >= 0 and u <= bru and v >= 0 and v <= brv:  # also false for NaN
+        val = grid[np.int64(np.float64(v) + 0.5), np.int64(np.float64(u) + 0.5)]
+        if (val & 1) == 0:
+            break
         count += 1
         if count > 180:
             return np.float32(-1.0)
-        if grid[np.int64(_roundf(v)), np.int64(_roundf(u))] & cls:
+        if val & cls:
             return np.float32(count)
         u += dx
         v += dy
@@ -810,12 +823,11 @@ def _semantic_exponent(P, c, s, use, labels, cls_val, dir_y, avg, grid, geo):
 
 
 def compute_weights_semantic(
-    k: MclConstants, particles, prepared: PreparedDetections
+    k: MclConstants, particles, prepared: PreparedDetections, trig=None
 ) -> np.ndarray:
     """Semantic weight factor expf(-0.5*dist) per particle ((N, 4) -> (N,) float32)."""
     P = np.ascontiguousarray(particles, F32).reshape(-1, 4)
-    c = cosf(P[:, 2])
-    s = sinf(P[:, 2])
+    c, s = _trig(P, trig)
     e = _semantic_exponent(
         P, c, s, prepared.use, prepared.labels, prepared.cls_val, prepared.dir_y,
         prepared.avg_ranges, k.grid, k.geo(),
@@ -823,11 +835,11 @@ def compute_weights_semantic(
     return F32(1.0) * expf(e)
 
 
-def fuse(k: MclConstants, particles: np.ndarray, grid_pts, det61) -> int:
+def fuse(k: MclConstants, particles: np.ndarray, grid_pts, det61, trig=None) -> int:
     """fuse(particles, grid, detections) in place: w *= semantic factor. Returns detNum."""
     prepared = prepare_detections(k, grid_pts, det61)
     if prepared.n:
-        particles[:, 3] *= compute_weights_semantic(k, particles, prepared)
+        particles[:, 3] *= compute_weights_semantic(k, particles, prepared, trig)
     else:
         # detNum 0: the factor is expf(-0.5f*0) = 1 for every particle; w*1 is w
         pass
@@ -926,9 +938,10 @@ def sum_weights(particles) -> np.float32:
     return _seq_sum(np.ascontiguousarray(np.asarray(particles, F32)[:, 3]))
 
 
-def get_prediction(particles: np.ndarray) -> tuple[np.float32, np.float32, np.float32]:
+def get_prediction(particles: np.ndarray, trig=None) -> tuple[np.float32, np.float32, np.float32]:
     """Weighted mean pose (x, y) and atan2f of the weighted sin/cos sums, as the C."""
     P = np.ascontiguousarray(particles, F32)
-    sw, sx, sy, ss, sc = _prediction_sums(P, sinf(P[:, 2]), cosf(P[:, 2]))
+    c, s = _trig(P, trig)
+    sw, sx, sy, ss, sc = _prediction_sums(P, s, c)
     with np.errstate(divide="ignore", invalid="ignore"):
         return F32(sx / sw), F32(sy / sw), F32(atan2f(ss, sc))

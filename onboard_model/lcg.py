@@ -26,6 +26,7 @@ __all__ = [
     "jump",
     "stream",
     "stream_states",
+    "stream_values",
     "sequential_stream",
 ]
 
@@ -78,11 +79,11 @@ def jump(state, k: int):
 
 
 class _Tables:
-    """Lazily grown (A_k, C_k), k = 1..n, as uint64 holding 32-bit values."""
+    """Lazily grown (A_k, C_k), k = 1..n, as uint32 (numpy uint32 arithmetic wraps mod 2^32)."""
 
     def __init__(self) -> None:
-        self.a = np.zeros(0, dtype=_U64)
-        self.c = np.zeros(0, dtype=_U64)
+        self.a = np.zeros(0, dtype=np.uint32)
+        self.c = np.zeros(0, dtype=np.uint32)
 
     def get(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         if n > self.a.size:
@@ -94,8 +95,8 @@ class _Tables:
                 a_k = np.cumprod(powers, dtype=_U64)
                 a_prev = np.concatenate(([_U64(1)], a_k[:-1]))
                 c_k = np.cumsum(a_prev * _U64(LCG_C), dtype=_U64)
-            self.a = a_k & _U64(MASK32)
-            self.c = c_k & _U64(MASK32)
+            self.a = (a_k & _U64(MASK32)).astype(np.uint32)
+            self.c = (c_k & _U64(MASK32)).astype(np.uint32)
         return self.a[:n], self.c[:n]
 
 
@@ -107,9 +108,21 @@ def stream_states(state, k: int) -> np.ndarray:
     """States after each of the next k draws. ``state`` int -> (k,); array (M,) -> (M, k)."""
     a, c = _TABLES.get(k)
     if isinstance(state, (int, np.integer)):
-        return ((a * _U64(int(state)) + c) & _U64(MASK32)).astype(np.uint32)
-    s = np.asarray(state, dtype=_U64)[..., None]
-    return ((s * a + c) & _U64(MASK32)).astype(np.uint32)
+        out = a * np.uint32(int(state) & MASK32)
+        out += c
+        return out
+    s = np.asarray(state, dtype=np.uint32)[..., None]
+    return s * a + c
+
+
+def stream_values(state: int, k: int) -> np.ndarray:
+    """Only the next k values from an int state (the hot path of predict/init_uniform)."""
+    v = stream_states(state, k)
+    v >>= np.uint32(16)
+    v &= np.uint32(0x7FFF)
+    out = v.astype(np.float32)
+    out *= np.float32(1.0 / 32768.0)  # exact: a power of two, as the C's / 32768.0f
+    return out
 
 
 def stream(state, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Iterator, Mapping, Sequence
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,6 +163,7 @@ class OnboardMcl:
         particle_num: int = 4096,
         seed: int = 13,
         profile: str = "intended",
+        timer: Callable[[str, int], None] | None = None,
     ) -> None:
         if profile not in PROFILES:
             raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
@@ -176,14 +178,19 @@ class OnboardMcl:
         self.particle_num = int(particle_num)
         self.seed = int(seed) & 0xFFFFFFFF
         self.profile = profile
+        # Optional benchmark hook: called with (kernel kind, nanoseconds) after each kernel.
+        self._timer = timer
         self.init_event = self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, *, offline: bool = False) -> Event:
         """Re-initialise (init_uniform from the seed) and return the init event."""
         self._rng = self.seed
+        t0 = time.perf_counter_ns()
         self._cur, self._rng = K.init_uniform(self.constants, self.particle_num, self._rng)
+        self._tick("init", t0)
         self._nxt = np.zeros_like(self._cur)
+        self._update_trig()
         self._init_odom = True
         self._p_prev = np.zeros(3, dtype=F32)
         self._deployed = self.profile == "deployed" and not offline
@@ -198,7 +205,7 @@ class OnboardMcl:
             self._pred: tuple[float, float, float] = (0.0, 0.0, 0.0)
             return self._event("init", -1, -1, None, None, 0)
         self._step, self._fusion = 1, 2
-        self._pred = _f32_tuple(K.get_prediction(self._cur))
+        self._pred = self._get_prediction()
         return self._event("init", -1, -1, self._pred, None, 0)
 
     @property
@@ -223,10 +230,28 @@ class OnboardMcl:
         )
 
     # ------------------------------------------------------------------ steps
+    # (cosf, sinf) of the active headings are kept in step with the particles: recomputed
+    # after init and predict, gathered after a resample (the headings are only copied).
+    def _update_trig(self) -> None:
+        self._trig = (K.cosf(self._cur[:, 2]), K.sinf(self._cur[:, 2]))
+
+    def _get_prediction(self) -> tuple[float, float, float]:
+        t0 = time.perf_counter_ns()
+        pred = _f32_tuple(K.get_prediction(self._cur, self._trig))
+        self._tick("get_prediction", t0)
+        return pred
+
+    def _tick(self, kind: str, t0: int) -> None:
+        if self._timer is not None:
+            self._timer(kind, time.perf_counter_ns() - t0)
+
     def _resample(self) -> int:
-        swapped, self._rng, _ = K.resample(self._cur, self._nxt, self._rng)
+        t0 = time.perf_counter_ns()
+        swapped, self._rng, src = K.resample(self._cur, self._nxt, self._rng)
         if swapped:
             self._cur, self._nxt = self._nxt, self._cur
+            self._trig = (self._trig[0][src], self._trig[1][src])
+        self._tick("resample", t0)
         return swapped
 
     def _tof_step(self, odom: np.ndarray, height: np.float32, ranges88: np.ndarray, row: int):
@@ -241,30 +266,37 @@ class OnboardMcl:
                 dist = math.sqrt(float(d[0] * d[0] + d[1] * d[1]))  # sqrt in double
                 if dist > float(K.TRIGGER_DIST) or abs(float(d[2])) > float(K.TRIGGER_ANG):
                     cmd = K.backward(self._p_prev, odom)
-                    self._rng, _ = K.predict(self.constants, self._cur, cmd, self._rng)
+                    t0 = time.perf_counter_ns()
+                    self._rng, _ = K.predict(self.constants, self._cur, cmd, self._rng, self._trig)
+                    self._update_trig()
+                    self._tick("predict", t0)
                     self._p_prev = odom.copy()
                     self._step = 1
-                    self._pred = _f32_tuple(K.get_prediction(self._cur))
+                    self._pred = self._get_prediction()
                     events.append(self._event("predict", row, -1, self._pred, _f32_tuple(cmd), 0))
         if self._step == 1 and self._fusion > 2:
             line, mask = K.mergeScans(self.constants, ranges88)
             masked = int(mask.sum()) & 0xFF  # uint8_t accumulator
             if masked < K.MASK_TH:
-                K.correct(self.constants, self._cur, line, mask)
+                t0 = time.perf_counter_ns()
+                K.correct(self.constants, self._cur, line, mask, self._trig)
+                self._tick("correct", t0)
                 events.append(self._event("correct", row, -1, None, None, masked))
                 swapped = self._resample()
                 self._step = 0
-                self._pred = _f32_tuple(K.get_prediction(self._cur))
+                self._pred = self._get_prediction()
                 events.append(self._event("resample", row, -1, self._pred, None, swapped))
         return events
 
     def _fuse_step(self, ranges64: np.ndarray, det61: np.ndarray, row: int, det_row: int):
         """update_camera_async / step 3c of the offline loop."""
         grid = K.scan2XYZ(self.constants, ranges64)
-        det_num = K.fuse(self.constants, self._cur, grid, det61)
+        t0 = time.perf_counter_ns()
+        det_num = K.fuse(self.constants, self._cur, grid, det61, self._trig)
+        self._tick("fuse", t0)
         events = [self._event("fuse", row, det_row, None, None, det_num)]
         swapped = self._resample()
-        self._pred = _f32_tuple(K.get_prediction(self._cur))
+        self._pred = self._get_prediction()
         events.append(self._event("resample", row, det_row, self._pred, None, swapped))
         if not self._deployed:
             self._fusion = (self._fusion + 1) & 0xFFFF  # the published live path never does
