@@ -170,7 +170,17 @@ class CrtpPacket:
                 offset=MAX_PACKET_SIZE,
             )
         h = raw[0]
-        return cls(h >> 4, h & 0x03, bytes(raw[1:]), (h >> 2) & 0x03)
+        # Fields taken from one byte are in range by construction; skipping __post_init__
+        # keeps the per-packet cost low on the log-data hot path.
+        p = object.__new__(cls)
+        _set(p, "port", h >> 4)
+        _set(p, "channel", h & 0x03)
+        _set(p, "data", bytes(raw[1:]))
+        _set(p, "link_bits", (h >> 2) & 0x03)
+        return p
+
+
+_set = object.__setattr__
 
 
 class CrtpMessage:

@@ -751,7 +751,8 @@ class Timestamp24Unwrapper:
         self._newest = None
 
     def feed(self, raw: int) -> int:
-        check_uint("timestamp", raw, 24)
+        if type(raw) is not int or not 0 <= raw < TIMESTAMP_RANGE:
+            check_uint("timestamp", raw, 24)  # raises the ValueError
         newest = self._newest
         if newest is None:
             self._newest = raw
