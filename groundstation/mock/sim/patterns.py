@@ -202,8 +202,12 @@ class TrajectoryPattern:
 
 
 def square_waypoints(x: float, y: float, side: float) -> np.ndarray:
-    """A square with its first corner at (x, y), flown counter-clockwise."""
-    return np.array([(x, y), (x + side, y), (x + side, y + side), (x, y + side)])
+    """From (x, y) out to a square of side ``side`` centred on (x, y), counter-clockwise;
+    the loop passes through the centre once per lap."""
+    h = side / 2.0
+    return np.array(
+        [(x, y), (x + h, y - h), (x + h, y + h), (x - h, y + h), (x - h, y - h), (x + h, y - h)]
+    )
 
 
 def make_pattern(

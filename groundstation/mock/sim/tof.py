@@ -16,7 +16,8 @@ back 8, left 8). 0 means no return: beyond ``max_range_m``, below ``min_range_m`
 random dropout. Noise is Gaussian with sigma = ``noise_sigma_m + noise_rel * depth``.
 
 Ray casting is vectorised: all horizontal rays (32 distinct azimuths: the front grid's
-columns share them) are sampled at ``step_m`` along their length at once on the grid.
+columns share them) traverse the grid together, one cell boundary per iteration (exact);
+sampling at a fixed step is available for cheaper, approximate casts (the camera render).
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ class TofConfig:
     noise_rel: float = 0.005
     dropout: float = 0.05
     ceiling_m: float = 2.6
-    step_m: float = 0.005  # ray sampling step; the range error from it is < step / 2
+    step_m: float | None = None  # None: exact grid traversal; metres: sampled rays
 
     @staticmethod
     def ideal(**overrides) -> TofConfig:
@@ -75,38 +76,85 @@ def cast_rays(
     y0: np.ndarray,
     theta: np.ndarray,
     max_dist: float,
-    step: float,
+    step: float | None = None,
 ) -> np.ndarray:
     """Horizontal distance from (x0, y0) along heading ``theta`` to the first non-free cell.
 
     Arrays broadcast together. Leaving the map counts as a hit. Returns ``inf`` where
     nothing is hit within ``max_dist``; a ray starting in a non-free cell returns 0.
-    The result is the midpoint between the last free and first blocked sample, so its
-    error is below ``step / 2`` (plus the cell-boundary grazing cases).
+    Cells are the squares the firmware's world2map rounds to (centre +- half a cell).
+    ``step=None``: exact grid traversal (DDA), all rays advanced together one cell
+    boundary per iteration. ``step`` in metres: sample every ``step`` along the rays at once
+    (cheaper for long rays; error below ``step / 2``, may clip a corner).
     """
     x0, y0, theta = np.broadcast_arrays(
         np.asarray(x0, np.float64), np.asarray(y0, np.float64), np.asarray(theta, np.float64)
     )
     shape = x0.shape
-    x0 = x0.reshape(-1, 1)
-    y0 = y0.reshape(-1, 1)
-    th = theta.reshape(-1, 1)
-    n = int(math.ceil(max_dist / step)) + 1
-    s = np.arange(n, dtype=np.float64) * step
-    xs = x0 + np.cos(th) * s
-    ys = y0 + np.sin(th) * s
-    res = semantic_map.resolution
-    u = np.floor((xs - semantic_map.origin_x) / res + 0.5).astype(np.int64)
-    v = semantic_map.max_y - np.floor((ys - semantic_map.origin_y) / res + 0.5).astype(np.int64)
+    x0, y0, theta = x0.reshape(-1), y0.reshape(-1), theta.reshape(-1)
+    if step is None:
+        dist = _cast_dda(semantic_map, x0, y0, theta, max_dist)
+    else:
+        dist = _cast_sampled(semantic_map, x0, y0, theta, max_dist, step)
+    return dist.reshape(shape)
+
+
+def _blocked(semantic_map: SemanticMap, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     inside = (u >= 0) & (u < semantic_map.max_x) & (v >= 0) & (v < semantic_map.max_y)
     free = np.zeros(u.shape, dtype=bool)
     free[inside] = (semantic_map.grid[v[inside], u[inside]] & 1) != 0
-    blocked = ~free
-    hit_any = blocked.any(axis=1)
+    return ~free
+
+
+def _cast_dda(semantic_map, x0, y0, theta, max_dist) -> np.ndarray:
+    res = semantic_map.resolution
+    # grid coordinates in which cell u spans [u, u + 1) and row index k spans [k, k + 1)
+    gx = (x0 - semantic_map.origin_x) / res + 0.5
+    gy = (y0 - semantic_map.origin_y) / res + 0.5
+    dx, dy = np.cos(theta), np.sin(theta)
+    u = np.floor(gx).astype(np.int64)
+    k = np.floor(gy).astype(np.int64)
+    step_u = np.where(dx > 0, 1, -1)
+    step_k = np.where(dy > 0, 1, -1)
+    with np.errstate(divide="ignore"):
+        t_dx = np.where(dx != 0, 1.0 / np.abs(dx), np.inf)
+        t_dy = np.where(dy != 0, 1.0 / np.abs(dy), np.inf)
+    t_next_x = np.where(dx > 0, (u + 1 - gx) * t_dx, np.where(dx < 0, (gx - u) * t_dx, np.inf))
+    t_next_y = np.where(dy > 0, (k + 1 - gy) * t_dy, np.where(dy < 0, (gy - k) * t_dy, np.inf))
+    t = np.zeros_like(gx)
+    dist = np.full(gx.shape, np.inf)
+    active = np.ones(gx.shape, dtype=bool)
+    t_limit = max_dist / res
+    max_y = semantic_map.max_y
+    while True:
+        hit = active & _blocked(semantic_map, u, max_y - k)
+        dist[hit] = t[hit] * res
+        active &= ~hit
+        go_x = t_next_x < t_next_y
+        t = np.where(go_x, t_next_x, t_next_y)
+        active &= t <= t_limit
+        if not active.any():
+            break
+        u = np.where(go_x, u + step_u, u)
+        k = np.where(go_x, k, k + step_k)
+        t_next_x = np.where(go_x, t_next_x + t_dx, t_next_x)
+        t_next_y = np.where(go_x, t_next_y, t_next_y + t_dy)
+    dist[dist > max_dist] = np.inf
+    return dist
+
+
+def _cast_sampled(semantic_map, x0, y0, theta, max_dist, step) -> np.ndarray:
+    n = int(math.ceil(max_dist / step)) + 1
+    s = np.arange(n, dtype=np.float64) * step
+    xs = x0[:, None] + np.cos(theta)[:, None] * s
+    ys = y0[:, None] + np.sin(theta)[:, None] * s
+    res = semantic_map.resolution
+    u = np.floor((xs - semantic_map.origin_x) / res + 0.5).astype(np.int64)
+    v = semantic_map.max_y - np.floor((ys - semantic_map.origin_y) / res + 0.5).astype(np.int64)
+    blocked = _blocked(semantic_map, u, v)
     first = np.argmax(blocked, axis=1)
     dist = np.where(first == 0, 0.0, (first - 0.5) * step)
-    dist = np.where(hit_any, dist, np.inf)
-    return dist.reshape(shape)
+    return np.where(blocked.any(axis=1), dist, np.inf)
 
 
 class TofModel:
@@ -144,7 +192,7 @@ class TofModel:
         c, s = math.cos(yaw), math.sin(yaw)
         wx = x + c * self._ray_ox - s * self._ray_oy
         wy = y + s * self._ray_ox + c * self._ray_oy
-        max_h = self.config.max_range_m / float(np.min(self._ray_cos_inner)) + self.config.step_m
+        max_h = self.config.max_range_m / float(np.min(self._ray_cos_inner)) + 0.01
         r = cast_rays(self.map, wx, wy, yaw + self._ray_az, max_h, self.config.step_m)
         return r * self._ray_cos_inner
 
