@@ -232,6 +232,26 @@ def load_network_input(
         raise ImageError(f"{path}: {exc}") from None
 
 
+def bin_bayer_whole(raw: np.ndarray) -> np.ndarray:
+    """BGGR words of any size → the firmware's 2×2 binning of the whole frame (H/2, W/2, 3)
+    uint8, for cameras other than the GAP9's (e.g. the stock AI-deck's 324×244), which the
+    firmware's fixed 512×512 window does not fit. Stretch the result with
+    :func:`stretch_to_net`."""
+    raw = np.asarray(raw)
+    if raw.ndim != 2 or raw.shape[0] < 2 or raw.shape[1] < 2 or raw.dtype != np.uint16:
+        raise ImageError(f"expected 2-D uint16 Bayer words, got {raw.dtype} {raw.shape}")
+    h, w = raw.shape[0] // 2, raw.shape[1] // 2
+    rgb = np.empty((h, w, 3), dtype=np.uint8)
+    _bin_blocks(raw[: 2 * h, : 2 * w], rgb)
+    return rgb
+
+
+def _raw_bayer_to_net(words: np.ndarray) -> np.ndarray:
+    if words.shape[1] >= FIRMWARE_WINDOW:
+        return bin_bayer_bggr(words)
+    return stretch_to_net(bin_bayer_whole(words))
+
+
 def network_input_from_stream(
     pixel_format: int, width: int, height: int, bpp: int, pixels: bytes
 ) -> np.ndarray:
@@ -239,15 +259,19 @@ def network_input_from_stream(
 
     Raw Bayer with 2 bytes per pixel goes through the firmware's binning; 8-bit raw Bayer
     is widened to the same 10-bit scale first (value << 2), so the binning keeps it as is.
+    Raw frames narrower than the firmware's 512-column window (not the GAP9's camera) are
+    binned whole and stretched.
     """
+    if width < 1 or height < 1:
+        raise ImageError(f"image size {width}x{height} is empty")
     if pixel_format == STREAM_FORMAT_RAW_BAYER:
         if bpp == 2:
-            return bin_bayer_bggr(bayer10_from_bytes(pixels, width, height))
+            return _raw_bayer_to_net(bayer10_from_bytes(pixels, width, height))
         if bpp == 1:
             if len(pixels) != width * height:
                 raise ImageError(f"raw Bayer {width}x{height} (8-bit) needs {width * height} bytes")
             words = np.frombuffer(bytes(pixels), dtype=np.uint8).reshape(height, width)
-            return bin_bayer_bggr(words.astype(np.uint16) << 2)
+            return _raw_bayer_to_net(words.astype(np.uint16) << 2)
         raise ImageError(f"raw Bayer with {bpp} bytes per pixel is not supported")
     if pixel_format == STREAM_FORMAT_JPEG:
         return stretch_to_net(decode_compressed(pixels))
@@ -257,3 +281,25 @@ def network_input_from_stream(
         rgb = np.frombuffer(bytes(pixels), dtype=np.uint8).reshape(height, width, 3)
         return stretch_to_net(rgb)
     raise ImageError(f"unknown stream pixel format {pixel_format}")
+
+
+def network_input_from_image(image: object) -> np.ndarray:
+    """A decoded camera image → network input, by duck typing (no protocol import):
+
+    * a NINA streamer ``ImageBuffer`` (``format``, ``width``, ``height``, ``bpp``, ``pixels``);
+    * a stock AI-deck ``AideckImage`` (``header`` with ``format`` 0 raw / 1 JPEG, ``width``,
+      ``height``, ``depth``; and ``data``).
+    """
+    if hasattr(image, "pixels"):
+        return network_input_from_stream(
+            int(image.format),
+            image.width,
+            image.height,
+            image.bpp,
+            image.pixels,  # type: ignore[attr-defined]
+        )
+    header = getattr(image, "header", None)
+    if header is not None and hasattr(image, "data"):
+        fmt = STREAM_FORMAT_JPEG if int(header.format) == 1 else STREAM_FORMAT_RAW_BAYER
+        return network_input_from_stream(fmt, header.width, header.height, header.depth, image.data)  # type: ignore[attr-defined]
+    raise ImageError(f"cannot make a network input from {type(image).__name__}")

@@ -187,3 +187,42 @@ def test_stream_buffers():
         imageprep.network_input_from_stream(2, 320, 240, 3, rgb.tobytes()[:-3])
     with pytest.raises(ImageError):
         imageprep.network_input_from_stream(9, 320, 240, 3, b"")
+
+
+def test_small_raw_frames_are_binned_whole_and_stretched():
+    rng = np.random.default_rng(11)
+    himax = rng.integers(0, 256, size=(244, 324), dtype=np.uint8)  # stock AI-deck size
+    net = imageprep.network_input_from_stream(0, 324, 244, 1, himax.tobytes())
+    whole = imageprep.bin_bayer_whole(himax.astype(np.uint16) << 2)
+    assert whole.shape == (122, 162, 3)
+    assert np.array_equal(whole[..., 0], himax[1::2, 1::2])  # R
+    assert np.array_equal(whole[..., 2], himax[0::2, 0::2])  # B
+    g = (himax[0::2, 1::2].astype(np.int32) + himax[1::2, 0::2]) >> 1
+    assert np.array_equal(whole[..., 1], g)
+    assert np.array_equal(net, imageprep.stretch_to_net(whole))
+
+
+def test_decoded_protocol_images_are_accepted():
+    streamer = pytest.importorskip("protocol.streamer")
+    rng = np.random.default_rng(12)
+    frame = rng.integers(0, 1024, size=(480, 640), dtype=np.uint16)
+    buf = streamer.ImageBuffer(
+        width=640,
+        height=480,
+        bpp=2,
+        format=streamer.ImageFormat.RAW_BAYER_BGGR,
+        frame_id=1,
+        t_gap9_us=0,
+        sync_tick_ms=0,
+        sync_t_gap9_us=0,
+        pixels=frame.astype("<u2").tobytes(),
+    )
+    assert np.array_equal(imageprep.network_input_from_image(buf), bin_bayer_bggr(frame))
+    aideck = pytest.importorskip("protocol.aideck")
+    ok, jpeg = cv2.imencode(".jpg", np.full((244, 324, 3), 90, dtype=np.uint8))
+    assert ok
+    header = aideck.AideckImageHeader(324, 244, 1, 1, len(jpeg))
+    net = imageprep.network_input_from_image(aideck.AideckImage(header, jpeg.tobytes()))
+    assert net.shape == (256, 256, 3) and abs(int(net.mean()) - 90) <= 2
+    with pytest.raises(ImageError):
+        imageprep.network_input_from_image(object())
