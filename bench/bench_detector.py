@@ -72,6 +72,16 @@ def main() -> None:
     )
     for name, ns in stages.items():
         print(f"  {name:<12} {_stats(ns)}")
+    # onnxruntime alone on a prepared tensor, for the overhead of everything around it.
+    tensor = (rgb.transpose(2, 0, 1)[None] / np.float32(255)).astype(np.float32)
+    feed = {detector.input_name: tensor}
+    bare = []
+    for i in range(WARMUP + FRAMES):
+        t0 = time.perf_counter_ns()
+        detector.session.run([detector.output_name], feed)
+        if i >= WARMUP:
+            bare.append(time.perf_counter_ns() - t0)
+    print(f"  {'ort alone':<12} {_stats(bare)}")
     total = np.median(np.asarray(stages["total"])) / 1e6
     print(f"  end to end: {1000 / total:.0f} frames/s (target <= 6 ms/frame)")
 
