@@ -31,7 +31,7 @@ from protocol.errors import DecodeError
 
 log = logging.getLogger(__name__)
 
-MAX_QUEUED_BYTES = 256 * 1024  # the NINA has little RAM: a few images at most
+MAX_QUEUED_BYTES = 1024 * 1024  # bounded like the NINA's buffers: about two images
 
 
 @dataclass
@@ -157,7 +157,8 @@ class CpxServer:
                 frames.append(len(body).to_bytes(2, "little") + body)
         blob = b"".join(frames)
         with self._lock:
-            if self._queued_bytes + len(blob) > self.max_queued_bytes:
+            # An empty queue takes any one message (an image may be larger than the bound).
+            if self._queued_bytes and self._queued_bytes + len(blob) > self.max_queued_bytes:
                 self.stats.messages_dropped += 1
                 return False
             self._queue.append(blob)

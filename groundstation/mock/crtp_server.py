@@ -234,7 +234,11 @@ class CrtpVehicle(Protocol):
         ...
 
     def arm_state(self) -> tuple[bool, bool]:
-        """(success of the last arm/recover request, is armed / is recovered)."""
+        """(success, is armed) of the last arm request."""
+        ...
+
+    def recover_state(self) -> tuple[bool, bool]:
+        """(success, is recovered) of the last recover request."""
         ...
 
     def param_written(self, name: str, value: float) -> None:
@@ -833,7 +837,7 @@ class CrtpServer:
                 self.send(PORT_SUPERVISOR, 1, bytes([0x81, int(success), int(armed)]))
             elif command == 0x02:
                 self.vehicle.apply(cmd.Recover())
-                success, recovered = self.vehicle.arm_state()
+                success, recovered = self.vehicle.recover_state()
                 self.send(PORT_SUPERVISOR, 1, bytes([0x82, int(success), int(recovered)]))
             elif command == 0x03:
                 self.vehicle.apply(cmd.EmergencyStop())

@@ -32,6 +32,19 @@ def init_cflib() -> None:
             _drivers_done = True
 
 
+def fast_options(**overrides: object) -> dict[str, object]:
+    """SimConfig options for tests that need neither the MCL nor rendered images."""
+    from groundstation.mock.sim.camera import CameraConfig
+    from groundstation.mock.sim.gap9 import Gap9Config
+
+    options: dict[str, object] = {
+        "gap9": Gap9Config(mcl=False),
+        "camera": CameraConfig(render=False),
+    }
+    options.update(overrides)
+    return options
+
+
 def wait_for(cond: Callable[[], object], timeout: float = 5.0, step: float = 0.01) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -150,6 +163,9 @@ class StubVehicle:
 
     def arm_state(self) -> tuple[bool, bool]:
         return True, True
+
+    def recover_state(self) -> tuple[bool, bool]:
+        return False, False
 
     def param_written(self, name: str, value: float) -> None:
         self.params.append((name, value))

@@ -1,0 +1,444 @@
+"""MockDrone: the simulator, its two servers and the real-time thread that steps them.
+
+:class:`MockDrone` owns one :class:`~groundstation.mock.sim.simulation.Simulation`, a
+:class:`~groundstation.mock.crtp_server.CrtpServer` (UDP, what cflib talks to) and,
+optionally, a :class:`~groundstation.mock.cpx_server.CpxServer` (TCP, the NINA stream).
+A stepping thread maps host time onto simulation time (``t_sim = monotonic() - t_start``),
+advances the simulation every ``step_s`` on an absolute schedule (no accumulated drift),
+and routes what it emits:
+
+* TIMESTAMP frames -> the app channel (at most once a second) and TIME_SYNC on CPX
+  (``time_sync_period_s``);
+* TOF_MEASUREMENT frames (15 Hz) and the RESULTS frame the GAP9 answered inside that
+  exchange -> the app channel, fragmented;
+* camera images -> CPX IMAGE buffers (streamer) or the stock AI-deck 0xBC stream;
+* RESULTS with their GAP9 time -> CPX RESULTS buffers.
+
+Every call into the simulation holds one lock, so the CRTP receive thread (commands) and
+the stepping thread never interleave inside it. Tests read the truth through
+:meth:`MockDrone.true_state` and friends, and inject faults through :attr:`MockDrone.faults`.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from groundstation.mock.cpx_server import CpxServer
+from groundstation.mock.crtp_server import LOG_VARIABLES, CrtpServer
+from groundstation.mock.faults import ClockStep, FaultPlan, Faults
+from groundstation.mock.sim import commands as cmd
+from groundstation.mock.sim import events as ev
+from protocol import aideck, streamer
+from protocol.cpx import CpxPacket
+from protocol.spi import Box, Odometry, Pose, ResultsFrame, TimestampFrame, TofMeasurementFrame
+
+log = logging.getLogger(__name__)
+
+# wire values that are not part of the simulation's state
+RADIO_RSSI_DBM = 40  # radio.rssi is the RSSI as a positive number (-40 dBm: a close link)
+
+
+@dataclass
+class MockDroneConfig:
+    """Everything :class:`MockDrone` needs; the CLI maps its options onto this."""
+
+    host: str = "127.0.0.1"
+    udp_port: int = 19850  # 0: any free port
+    cpx_port: int | None = 5000  # None: no CPX server; 0: any free port
+    map_path: str | Path | None = None  # None: the lab map
+    pattern: str | None = None  # scripted flight: hover, square, tour
+    trajectory: str | Path | None = None  # scripted flight from a file
+    faults: str | FaultPlan | None = None
+    seed: int = 0
+    stream: str = "streamer"  # or "aideck" (stock 0xBC stream, no timestamps)
+    step_s: float = 0.002
+    time_sync_period_s: float = 0.1
+    sim_options: dict[str, object] = field(default_factory=dict)  # passed to SimConfig
+
+
+@dataclass
+class ScheduleStats:
+    """How well the stepping thread keeps the simulation's schedule in host time."""
+
+    steps: int = 0
+    max_step_lateness_s: float = 0.0
+    tof_frames: int = 0
+    # host time minus the frame's scheduled (true) time, the last 4096 TOF frames
+    tof_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    tof_true_times: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    images: int = 0
+    results: int = 0
+    time_syncs: int = 0
+    injected_frames: int = 0
+    rejected_frames: int = 0
+
+
+class _SimVehicle:
+    """The :class:`~groundstation.mock.crtp_server.CrtpVehicle` face of the simulation."""
+
+    def __init__(self, drone: MockDrone) -> None:
+        self._drone = drone
+
+    def stm32_tick_ms(self) -> int:
+        with self._drone.lock:
+            return self._drone.sim.stm32_tick_ms()
+
+    def log_values(self) -> Mapping[str, float]:
+        drone = self._drone
+        with drone.lock:
+            est = drone.sim.state_estimate()
+            info = drone.sim.supervisor_info
+            vbat = drone.sim.vbat
+            z_true = drone.sim.true_state().z
+        connected = 1.0 if drone.crtp.link_connected() else 0.0
+        values = {f"stateEstimate.{n}": float(getattr(est, n)) for n in
+                  ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz")}  # fmt: skip
+        values.update(
+            {
+                "pm.vbat": float(vbat),
+                "pm.batteryLevel": max(0.0, min(100.0, (vbat - 3.0) / 1.2 * 100.0)),
+                "pm.state": 0.0,
+                "radio.rssi": float(RADIO_RSSI_DBM),
+                "radio.isConnected": connected,
+                "supervisor.info": float(info),
+                "sys.canfly": float(bool(info & 1 << 3)),
+                "sys.isFlying": float(bool(info & 1 << 4)),
+                "sys.isTumbled": float(bool(info & 1 << 5)),
+                "stabilizer.thrust": 36000.0 if info & 1 << 4 else 0.0,
+                "range.zrange": max(0.0, z_true * 1000.0),
+            }
+        )
+        return values
+
+    def apply(self, command: cmd.Command) -> int:
+        drone = self._drone
+        with drone.lock:
+            result = drone.sim.apply(command)
+        drone.commands_applied += 1
+        return int(result or 0)
+
+    def supervisor_bitfield(self) -> int:
+        with self._drone.lock:
+            return int(self._drone.sim.supervisor_info)
+
+    def arm_state(self) -> tuple[bool, bool]:
+        with self._drone.lock:
+            return self._drone.sim.last_arm_result
+
+    def recover_state(self) -> tuple[bool, bool]:
+        with self._drone.lock:
+            return self._drone.sim.last_recover_result
+
+    def param_written(self, name: str, value: float) -> None:
+        if name == "stabilizer.stop" and value:
+            self.apply(cmd.EmergencyStop())
+
+    def inject_frame(self, frame: bytes) -> None:
+        """HIL: a frame from the ground goes to the GAP9 in place of the STM32's own."""
+        drone = self._drone
+        with drone.lock:
+            accepted = drone.sim.inject_frame(frame)
+        if accepted:
+            drone.schedule.injected_frames += 1
+        else:
+            drone.schedule.rejected_frames += 1
+
+
+def _load_map(path: str | Path | None):
+    from onboard_model.map import SemanticMap
+
+    return SemanticMap.lab() if path is None else SemanticMap.from_npz(path)
+
+
+class MockDrone:
+    """A simulated Crazyflie 2.1 + GAP9 deck behind real sockets. Use as a context manager
+    or call :meth:`start` / :meth:`stop`."""
+
+    def __init__(self, config: MockDroneConfig | None = None, **overrides: object) -> None:
+        from groundstation.mock.sim.simulation import SimConfig, Simulation
+
+        config = config or MockDroneConfig()
+        for key, value in overrides.items():
+            if not hasattr(config, key):
+                raise TypeError(f"unknown MockDrone option {key!r}")
+            setattr(config, key, value)
+        if config.stream not in ("streamer", "aideck"):
+            raise ValueError(f"stream must be 'streamer' or 'aideck', got {config.stream!r}")
+        if config.pattern is not None and config.trajectory is not None:
+            raise ValueError("give a pattern or a trajectory, not both")
+        self.config = config
+        self.map = _load_map(config.map_path)
+        self.faults = Faults.from_spec(config.faults, seed=config.seed)
+        options = dict(config.sim_options)
+        options.setdefault("seed", config.seed)
+        try:
+            self.sim = Simulation(self.map, SimConfig(**options))  # type: ignore[arg-type]
+        except Exception as exc:
+            # The "GAP9" runs the onboard model; if that cannot start, fly without MCL
+            # rather than not at all (the RESULTS then carry boxes and a zero pose).
+            if "gap9" in options:
+                raise
+            from groundstation.mock.sim.gap9 import Gap9Config
+
+            log.warning("the GAP9's MCL failed to start (%s): running without MCL", exc)
+            options["gap9"] = Gap9Config(mcl=False)
+            self.sim = Simulation(self.map, SimConfig(**options))  # type: ignore[arg-type]
+        if config.pattern is not None:
+            self.sim.start_pattern(config.pattern)
+        elif config.trajectory is not None:
+            self.sim.start_trajectory(str(config.trajectory))
+        self.lock = threading.RLock()
+        self.schedule = ScheduleStats()
+        # (STM32 tick, true pose x, y, z, yaw) of the last TOF frames, for tests
+        self.tof_truth: deque[tuple[int, tuple[float, float, float, float]]] = deque(maxlen=512)
+        self.commands_applied = 0
+        self._clock_steps: list[ClockStep] = list(self.faults.clock_steps)
+        self.crtp = CrtpServer(
+            _SimVehicle(self),
+            host=config.host,
+            port=config.udp_port,
+            faults=self.faults.crtp,
+        )
+        self.cpx: CpxServer | None = None
+        if config.cpx_port is not None:
+            self.cpx = CpxServer(host=config.host, port=config.cpx_port, faults=self.faults.cpx)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t_start = 0.0
+        self._last_time_sync_t = -1e9
+        self._started = False
+
+    # lifecycle ----------------------------------------------------------------------
+    def start(self) -> MockDrone:
+        if self._started:
+            raise RuntimeError("MockDrone already started")
+        self.crtp.start()
+        try:
+            if self.cpx is not None:
+                self.cpx.start()
+        except OSError:
+            self.crtp.stop()
+            raise
+        self._t_start = time.monotonic()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="mock-drone-step", daemon=True)
+        self._thread.start()
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.crtp.stop()
+        if self.cpx is not None:
+            self.cpx.stop()
+        self._started = False
+
+    def __enter__(self) -> MockDrone:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # where it listens ---------------------------------------------------------------
+    @property
+    def crtp_uri(self) -> str:
+        return self.crtp.uri
+
+    @property
+    def cpx_address(self) -> tuple[str, int] | None:
+        return None if self.cpx is None else self.cpx.address
+
+    @property
+    def map_name(self) -> str:
+        return f"{self.map.name} ({self.map.sha256()[:12]})"
+
+    @property
+    def mode(self) -> str:
+        if self.config.pattern:
+            return f"scripted ({self.config.pattern})"
+        if self.config.trajectory:
+            return f"scripted (trajectory {self.config.trajectory})"
+        return "setpoint-driven"
+
+    # truth for tests -----------------------------------------------------------------
+    def sim_time(self) -> float:
+        """Simulation (true) time now, in seconds since start."""
+        return time.monotonic() - self._t_start
+
+    def true_state(self) -> ev.TrueState:
+        with self.lock:
+            return self.sim.true_state()
+
+    def state_estimate(self) -> ev.StateEstimate:
+        with self.lock:
+            return self.sim.state_estimate()
+
+    def supervisor_info(self) -> int:
+        with self.lock:
+            return int(self.sim.supervisor_info)
+
+    def true_pose_at_tick(self, tick_ms: int) -> tuple[float, float, float, float] | None:
+        """The true (x, y, z, yaw) when the TOF frame stamped ``tick_ms`` was measured."""
+        for tick, pose in reversed(self.tof_truth):
+            if tick == tick_ms:
+                return pose
+        return None
+
+    # the stepping thread --------------------------------------------------------------
+    def _run(self) -> None:
+        step = self.config.step_s
+        k = 0
+        while not self._stop.is_set():
+            k += 1
+            due = self._t_start + k * step
+            delay = due - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+                if self._stop.is_set():
+                    break
+            now = time.monotonic()
+            lateness = now - due
+            if lateness > self.schedule.max_step_lateness_s:
+                self.schedule.max_step_lateness_s = lateness
+            if lateness > 10 * step:  # we were suspended: skip the missed grid points
+                k = int((now - self._t_start) / step)
+            try:
+                self.step_once(now - self._t_start)
+            except Exception:  # keep the drone alive; the log says what broke
+                log.exception("mock drone step failed")
+            self.schedule.steps += 1
+
+    def step_once(self, t: float) -> None:
+        """Advance the simulation to ``t`` and send what it produced (one tick)."""
+        with self.lock:
+            while self._clock_steps and self._clock_steps[0].t_s <= t:
+                clock_step = self._clock_steps.pop(0)
+                self.sim.step_clock(clock_step.clock, clock_step.delta_ms / 1000.0)
+                log.info("clock fault: %s stepped by %+g ms", clock_step.clock, clock_step.delta_ms)
+            events = self.sim.advance_to(t)
+        for event in events:
+            self._route(event)
+        self.crtp.service()
+
+    def _route(self, event: ev.SimEvent) -> None:
+        if isinstance(event, ev.TofEvent):
+            frame = TofMeasurementFrame(
+                event.tick_ms & 0xFFFFFFFF,
+                Odometry(*(float(v) for v in event.estimate)),
+                tuple(int(r) for r in event.ranges_mm),
+            ).encode()
+            self.crtp.forward_gap9_frame(frame)
+            self.schedule.tof_frames += 1
+            self.schedule.tof_lateness_s.append(self.sim_time() - event.t)
+            self.schedule.tof_true_times.append(event.t)
+            self.tof_truth.append((event.tick_ms, event.true_pose))
+            if event.results is not None:
+                self.crtp.forward_gap9_frame(results_frame(event.results).encode())
+        elif isinstance(event, ev.TimestampEvent):
+            self.crtp.forward_gap9_frame(TimestampFrame(event.tick_ms & 0xFFFFFFFF).encode())
+            if (
+                self.cpx is not None
+                and self.config.stream == "streamer"
+                and event.t - self._last_time_sync_t >= self.config.time_sync_period_s
+            ):
+                self._last_time_sync_t = event.t
+                sync = streamer.TimeSyncBuffer(event.tick_ms & 0xFFFFFFFF, event.t_gap9_us)
+                if self.cpx.send_packets(streamer.encode_message(sync)):
+                    self.schedule.time_syncs += 1
+        elif isinstance(event, ev.CameraEvent):
+            if self.cpx is not None and self.cpx.send_packets(self._image_packets(event)):
+                self.schedule.images += 1
+        elif isinstance(event, ev.ResultsEvent):
+            if self.cpx is not None and self.config.stream == "streamer":
+                message = streamer.ResultsBuffer(results_frame(event), event.t_gap9_us)
+                if self.cpx.send_packets(streamer.encode_message(message)):
+                    self.schedule.results += 1
+
+    def _image_packets(self, event: ev.CameraEvent) -> list[CpxPacket]:
+        if self.config.stream == "aideck":
+            header = aideck.AideckImageHeader(
+                event.width, event.height, event.bpp, aideck.AideckFormat(event.image_format),
+                len(event.pixels),
+            )  # fmt: skip
+            return aideck.encode_image(header, event.pixels)
+        image = streamer.ImageBuffer(
+            width=event.width,
+            height=event.height,
+            bpp=event.bpp,
+            format=streamer.ImageFormat(event.image_format),
+            frame_id=event.frame_id & 0xFFFFFFFF,
+            t_gap9_us=event.t_gap9_us,
+            sync_tick_ms=event.sync_tick_ms & 0xFFFFFFFF,
+            sync_t_gap9_us=event.sync_t_gap9_us,
+            pixels=event.pixels,
+        )
+        return streamer.encode_message(image)
+
+    # status --------------------------------------------------------------------------
+    def status(self) -> dict[str, object]:
+        truth = self.true_state()
+        est = self.state_estimate()
+        info = self.supervisor_info()
+        crtp, sched = self.crtp.stats, self.schedule
+        return {
+            "t": self.sim_time(),
+            "true": (truth.x, truth.y, truth.z, truth.yaw),
+            "estimate": (est.x, est.y, est.z, est.yaw),
+            "flying": bool(info & 1 << 4),
+            "locked": bool(info & 1 << 6),
+            "crashed": bool(info & 1 << 7),
+            "crtp_client": self.crtp.client if self.crtp.link_connected() else None,
+            "crtp": crtp.as_dict(),
+            "cpx_client": bool(self.cpx and self.cpx.client_connected),
+            "cpx": self.cpx.stats.as_dict() if self.cpx else {},
+            "tof_frames": sched.tof_frames,
+            "images": sched.images,
+            "faults": self.faults.crtp.counters.as_dict(),
+            "rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+        }
+
+    def status_line(self) -> str:
+        s = self.status()
+        x, y, z, yaw = s["true"]  # type: ignore[misc]
+        state = "locked" if s["locked"] else "crashed" if s["crashed"] else (
+            "flying" if s["flying"] else "landed")  # fmt: skip
+        client = s["crtp_client"]
+        crtp = s["crtp"]
+        cpx = s["cpx"]
+        lost = self.faults.crtp.counters
+        parts = [
+            f"t={s['t']:7.1f}s",
+            f"pos=({x:5.2f},{y:5.2f},{z:4.2f}) yaw={yaw:+5.2f}",
+            state,
+            f"crtp={'%s:%d' % client if client else 'no client'}",  # noqa: UP031
+            f"rx={crtp['rx_packets']} tx={crtp['tx_packets']} log={crtp['log_packets']}",
+            f"tof={s['tof_frames']}",
+            f"cpx={'client' if s['cpx_client'] else 'none'} img={s['images']}",
+        ]
+        if cpx:
+            parts.append(f"dropped={cpx['messages_dropped']}")
+        if self.faults.plan.rules:
+            parts.append(
+                f"faults lost={lost.lost} dup={lost.duplicated} down={lost.dropped_while_down}"
+            )
+        return "  ".join(parts)
+
+
+def results_frame(event: ev.ResultsEvent) -> ResultsFrame:
+    """The 210-byte RESULTS frame of a simulator ResultsEvent."""
+    boxes = tuple(Box(*(int(v) for v in row)) for row in event.boxes)
+    pose = Pose(*(float(v) for v in event.pose))
+    return ResultsFrame(boxes, pose)
+
+
+__all__ = ["LOG_VARIABLES", "MockDrone", "MockDroneConfig", "ScheduleStats", "results_frame"]
