@@ -217,28 +217,30 @@ class CpxStreamDecoder:
 
     def __init__(self) -> None:
         self.stats = CpxStreamStats()
-        self._buf = bytearray()
-        self._pos = 0  # start of unconsumed bytes in _buf
+        self._buf = b""  # unconsumed bytes
         self._base = 0  # stream offset of _buf[0]
         self._syncing = False
 
     @property
     def buffered(self) -> int:
         """Bytes held waiting for the rest of a frame."""
-        return len(self._buf) - self._pos
+        return len(self._buf)
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[CpxPacket | DecodeError]:
         out: list[CpxPacket | DecodeError] = []
         self.stats.bytes_fed += len(data)
-        buf = self._buf
-        buf += data
-        pos = self._pos
+        # Immutable bytes: slicing one gives a packet's data in a single copy. The
+        # remainder (less than a frame) is copied again on the next feed, which is cheap.
+        if self._buf:
+            buf = self._buf + data
+        else:
+            buf = data if type(data) is bytes else bytes(data)
+        pos = 0
         end = len(buf)
         stats = self.stats
         byte0 = _BYTE0
         byte1 = _BYTE1
         packet = CpxPacket
-        view = memoryview(buf)
         append = out.append
         count = 0
         while True:
@@ -277,16 +279,12 @@ class CpxStreamDecoder:
             stop = pos + LENGTH_SIZE + length
             if stop > end:
                 break
-            append(packet(route[0], route[1], fn, bytes(view[pos + 4 : stop]), route[2]))
+            append(packet(route[0], route[1], fn, buf[pos + 4 : stop], route[2]))
             count += 1
             pos = stop
         stats.packets += count
-        view.release()
-        # Compact once per feed rather than once per frame.
-        if pos:
-            del buf[:pos]
-            self._base += pos
-        self._pos = 0
+        self._buf = buf[pos:] if pos else buf
+        self._base += pos
         return out
 
     def _lose_sync(self, pos: int) -> int:
@@ -298,7 +296,7 @@ class CpxStreamDecoder:
 
     def finish(self) -> list[DecodeError]:
         """End of stream: report bytes left over inside an unfinished frame."""
-        left = len(self._buf) - self._pos
+        left = len(self._buf)
         out: list[DecodeError] = []
         if left and self._syncing:
             self.stats.bytes_skipped += left
@@ -307,12 +305,11 @@ class CpxStreamDecoder:
                 TruncatedError(
                     f"stream ended {left} bytes into a frame",
                     field="frame",
-                    offset=self._base + self._pos,
+                    offset=self._base,
                 )
             )
             self.stats.errors += 1
         self._base += len(self._buf)
-        self._buf.clear()
-        self._pos = 0
+        self._buf = b""
         self._syncing = False
         return out

@@ -203,7 +203,20 @@ class StreamerReassembler:
         """Take one CPX packet; packets of other functions are ignored (return [])."""
         if packet.function != CpxFunction.STREAMER:
             return []
-        return self.push_data(packet.data)
+        data = packet.data
+        # The common case, inlined (this runs for every 1 KB of image): BUFFER_DATA that
+        # does not finish the buffer.
+        parts = self._parts
+        if parts is not None:
+            n = len(data)
+            if n >= DATA_HEADER_SIZE and data[0] == 0x11:  # BUFFER_DATA
+                have = self._have + n - DATA_HEADER_SIZE
+                if have < self._size:
+                    self.stats.packets += 1
+                    parts.append(memoryview(data)[DATA_HEADER_SIZE:])
+                    self._have = have
+                    return []
+        return self.push_data(data)
 
     def push_data(self, data: bytes) -> list[StreamerBuffer | DecodeError]:
         """Take the CPX data of one streamer packet."""
