@@ -49,7 +49,18 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "decode",
         help="decode raw GAP9/NINA bytes (SPI frames, CPX streams, app-channel fragments)",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description=(
+            "Decode raw bytes into one JSON object per line. Failures are printed as "
+            '{"error", "field", "offset", "message"} lines and decoding goes on; the exit '
+            "status is 2 if anything failed, else 0."
+        ),
+        epilog=(
+            "examples:\n"
+            "  groundstation decode spi 5300d2040000d6000000...45\n"
+            "  groundstation decode cpx-stream capture.bin\n"
+            "  nc 192.168.4.1 5000 | groundstation decode cpx-stream -\n"
+            "  groundstation decode appchannel --crtp-header sniffed.txt"
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
