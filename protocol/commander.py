@@ -263,10 +263,10 @@ def _check_other_size(data: bytes, err: type[ValueError] | None) -> None:
             )
         n_aux = data[1] & 0x0F
         want = 10 + 2 * n_aux
-        if n_aux > _CPPM_MAX_AUX:
-            if err:
-                raise err(f"cppm aux count {n_aux} > {_CPPM_MAX_AUX}")
-            raise RangeError(f"cppm aux count {n_aux} > {_CPPM_MAX_AUX}", field="aux", offset=1)
+        # More than 10 aux channels cannot fit 30 bytes, so the firmware's length
+        # assert fails for them too (below); only the encoder names the reason.
+        if n_aux > _CPPM_MAX_AUX and err:
+            raise err(f"cppm aux count {n_aux} > {_CPPM_MAX_AUX}")
     elif kind in _OTHER_SETPOINT_SIZE:
         want = _OTHER_SETPOINT_SIZE[kind]
     else:

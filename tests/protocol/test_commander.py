@@ -9,6 +9,7 @@ import struct
 from types import SimpleNamespace
 
 import pytest
+from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.commander import Commander
 from cflib.crazyflie.high_level_commander import HighLevelCommander
 from cflib.crazyflie.supervisor import Supervisor
@@ -111,10 +112,14 @@ def test_notify_stop_from_cflib() -> None:
 
 
 def test_close_link_rpyt_vector() -> None:
-    # cflib's close_link() sends send_setpoint(0, 0, 0, 0): header 3C + 14 zero bytes
-    cf = FakeCf()
-    Commander(cf).send_setpoint(0, 0, 0, 0)
-    pkt = _one(cf)
+    # a real cflib Crazyflie's close_link() sends header 3C + 14 zero bytes
+    cf = Crazyflie(rw_cache=None)
+    sent: list[bytes] = []
+    cf.send_packet = lambda pk, *a, **k: sent.append(bytes((pk.header,)) + bytes(pk.data))
+    cf.link = SimpleNamespace(close=lambda: None)
+    cf.close_link()
+    assert len(sent) == 1
+    pkt = CrtpPacket.decode(sent[0])
     assert pkt.encode() == b"\x3c" + bytes(14)
     assert cmd.decode_request(pkt) == cmd.RpytSetpoint(0.0, 0.0, 0.0, 0)
     assert cmd.RpytSetpoint(0.0, 0.0, 0.0, 0).to_packet(3).encode() == b"\x3c" + bytes(14)
@@ -247,8 +252,10 @@ def test_cppm_length_follows_aux_count() -> None:
         cmd.decode_setpoint(two_aux[:-1])
     with pytest.raises(cmd.FirmwareAssertError):
         cmd.decode_setpoint(b"\x03\x00" + bytes(7))  # under 9 payload bytes
-    with pytest.raises(RangeError):
-        cmd.decode_setpoint(b"\x03\x0b" + bytes(30 - 2))
+    with pytest.raises(cmd.FirmwareAssertError):
+        cmd.decode_setpoint(b"\x03\x0b" + bytes(30 - 2))  # 11 aux channels cannot fit
+    with pytest.raises(ValueError):
+        cmd.OtherSetpoint(3, b"\x0b" + bytes(30)).encode()
 
 
 def test_empty_setpoint_asserts_and_unknown_type_is_range_error() -> None:
