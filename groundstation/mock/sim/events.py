@@ -87,8 +87,8 @@ class TofEvent:
     """A TOF_MEASUREMENT frame (STM32 -> GAP9, 15 Hz).
 
     ``estimate``: float32 (6,) x, y, z, roll, pitch, yaw of the state estimate as the STM32
-    copies it into the frame (angles in the unit of ``SimConfig.frame_angle_unit``,
-    degrees by default like the firmware's ``stateEstimate`` variables). ``ranges_mm``:
+    copies it into the frame (angles in the unit of ``SimConfig.frame_angle_unit``: radians by
+    default, degrees optionally, like the firmware's ``stateEstimate`` variables). ``ranges_mm``:
     uint16 (88,) front 8x8 row-major, then right, back, left middle rows; 0 = no return.
     ``results``: the RESULTS frame the GAP9 answered inside this exchange, if any.
     ``true_pose``: (x, y, z, yaw rad) in the map frame when the ranges were taken.

@@ -66,8 +66,9 @@ class SimConfig:
     ``start``: true start pose (x, y, yaw) in the map frame; default: the lab map's tour start,
     else the free cell farthest from any wall. ``pattern``: None (setpoint-driven, the
     default), ``"hover"``, ``"square"``, ``"tour"`` or a CSV trajectory path (scripted mode).
-    ``frame_angle_unit``: unit of roll/pitch/yaw in the TOF_MEASUREMENT frame: ``"deg"`` as the
-    firmware's ``stateEstimate`` log variables it copies, or ``"rad"``.
+    ``frame_angle_unit``: unit of roll/pitch/yaw in the TOF_MEASUREMENT frame: ``"rad"`` (the
+    default: what the MCL and its golden inputs read) or ``"deg"`` (what the published STM32
+    app really copies: it reads the ``stateEstimate`` log variables, which are degrees).
     ``hil_timeout_s``: after a frame injected from the ground, the GAP9 ignores the STM32's
     own TIMESTAMP/TOF frames until no injection came for this long.
     """
@@ -80,7 +81,7 @@ class SimConfig:
     physics_dt_s: float = 0.001
     timestamp_period_ms: int = 10
     tof_rate_hz: float = 15.0
-    frame_angle_unit: str = "deg"
+    frame_angle_unit: str = "rad"
     hil_timeout_s: float = 0.5
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
