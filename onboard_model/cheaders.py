@@ -27,6 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -146,6 +147,7 @@ _TOKEN_RE = re.compile(
   | (?P<ident>[A-Za-z_][A-Za-z0-9_]*)
   | (?P<string>"(?:[^"\\\n]|\\.)*"|'(?:[^'\\\n]|\\.)*')
   | (?P<punct>[{}\[\]=,;+\-()*&<>:?!~/%|^.])
+  | (?P<bad>.)
     """,
     re.VERBOSE | re.DOTALL,
 )
@@ -177,15 +179,13 @@ def _int_dtype(type_words: tuple[str, ...]) -> np.dtype | None:
     return np.dtype(f"{'u' if 'unsigned' in words else 'i'}{bits // 8}")
 
 
-@dataclass(frozen=True)
-class _Token:
+class _Token(NamedTuple):
     kind: str
     text: str
     line: int
 
 
-@dataclass(frozen=True)
-class _Literal:
+class _Literal(NamedTuple):
     negative: bool
     text: str
     line: int
@@ -204,30 +204,34 @@ class CArray:
 def _tokenize(text: str) -> tuple[list[_Token], dict[str, int]]:
     tokens: list[_Token] = []
     defines: dict[str, int] = {}
-    pos = 0
     line = 1
-    n = len(text)
-    while pos < n:
-        m = _TOKEN_RE.match(text, pos)
-        if m is None:
-            raise CHeaderError(f"line {line}: unexpected character {text[pos]!r}")
+    for m in _TOKEN_RE.finditer(text):
         kind = m.lastgroup
         chunk = m.group()
+        if kind == "ws":
+            line += chunk.count("\n")
+            continue
+        if kind == "bad":
+            raise CHeaderError(f"line {line}: unexpected character {chunk!r}")
         if kind == "badcomment":
             raise CHeaderError(f"line {line}: unterminated /* comment")
         if kind == "pp":
             dm = _DEFINE_RE.match(chunk.strip())
             if dm:
                 defines[dm.group(1)] = int(dm.group(2), 0)
-        elif kind not in ("ws", "comment"):
+        elif kind != "comment":
             tokens.append(_Token(kind, chunk, line))  # type: ignore[arg-type]
         line += chunk.count("\n")
-        pos = m.end()
     return tokens, defines
 
 
-def _parse_initializer(tokens: list[_Token], i: int) -> tuple[list, int]:
+_MAX_BRACE_DEPTH = 16
+
+
+def _parse_initializer(tokens: list[_Token], i: int, depth: int = 1) -> tuple[list, int]:
     """Parse ``{ item, item, ... }`` starting at tokens[i] == '{'; return (items, next i)."""
+    if depth > _MAX_BRACE_DEPTH:
+        raise CHeaderError(f"line {tokens[i].line}: braces nested deeper than {_MAX_BRACE_DEPTH}")
     items: list = []
     i += 1
     expect_item = True
@@ -244,7 +248,7 @@ def _parse_initializer(tokens: list[_Token], i: int) -> tuple[list, int]:
             i += 1
             continue
         if tok.text == "{":
-            sub, i = _parse_initializer(tokens, i)
+            sub, i = _parse_initializer(tokens, i, depth + 1)
             items.append(sub)
         else:
             negative = False
@@ -635,15 +639,26 @@ def import_map_headers(
     if grid.ndim != 2 or grid.shape != edt.shape:
         raise CHeaderError(f"{MAP_ARRAY} {grid.shape} and {EDT_ARRAY} {edt.shape} differ in shape")
     base = template if template is not None else SemanticMap.lab()
+    res = base.resolution if resolution is None else float(np.float32(resolution))
+    ox = base.origin_x if origin_x is None else float(np.float32(origin_x))
+    oy = base.origin_y if origin_y is None else float(np.float32(origin_y))
+    # config holds the constants as the C source writes them (shortest float32 decimals)
     config = dict(base.config)
     if config:
         config["MAX_X"], config["MAX_Y"] = int(grid.shape[1]), int(grid.shape[0])
+        for key, given, value in (
+            ("RESOLUTION", resolution, res),
+            ("MCL_origin_x", origin_x, ox),
+            ("MCL_origin_y", origin_y, oy),
+        ):
+            if given is not None:
+                config[key] = float(np.format_float_positional(np.float32(value), unique=True))
     return SemanticMap(
         grid=np.ascontiguousarray(grid),
         edt=np.ascontiguousarray(edt),
-        resolution=base.resolution if resolution is None else float(np.float32(resolution)),
-        origin_x=base.origin_x if origin_x is None else float(np.float32(origin_x)),
-        origin_y=base.origin_y if origin_y is None else float(np.float32(origin_y)),
+        resolution=res,
+        origin_x=ox,
+        origin_y=oy,
         origin_yaw=base.origin_yaw,
         class_names=base.class_names,
         angles=base.angles,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ CLASS_NAMES: tuple[str, ...] = (
     "drawers", "sofa", "cabinet", "chair", "extinguisher", "person",
 )  # fmt: skip
 FREE_BIT = 1
+_DATA_DIR = Path(__file__).resolve().parent / "data"
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,9 +206,9 @@ class SemanticMap:
     @classmethod
     def lab(cls) -> SemanticMap:
         """The lab map shipped with the package (the firmware's ``map.h``/``edt.h``)."""
-        ref = resources.files("onboard_model") / "data" / "map_lab.npz"
-        with resources.as_file(ref) as p:
-            return cls.from_npz(p, name="lab")
+        # Located next to this file rather than through importlib.resources by package name:
+        # under pytest's default import mode a tests/onboard_model/ package can shadow the name.
+        return cls.from_npz(_DATA_DIR / "map_lab.npz", name="lab")
 
 
 def _round_half_away(a: np.ndarray) -> np.ndarray:

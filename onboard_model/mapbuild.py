@@ -363,7 +363,7 @@ def apply_annotations(
     x_hi, y_lo = smap.cell_to_world(smap.max_x - 1, smap.max_y - 1)
     x_lo, y_lo = float(x_lo) - res / 2, float(y_lo) - res / 2
     x_hi, y_hi = float(x_hi) + res / 2, float(y_hi) + res / 2
-    tol = 1e-6 * res
+    tol = 1e-3 * res  # float32 origins are off by up to ~1e-6 m; a box may touch the edge
     us = np.arange(smap.max_x)
     vs = np.arange(smap.max_y)
     cx, _ = smap.cell_to_world(us, np.zeros_like(us))
@@ -411,6 +411,11 @@ def ros_origin(smap: SemanticMap) -> tuple[float, float]:
     return smap.origin_x - smap.resolution / 2, smap.origin_y + smap.resolution / 2
 
 
+def _c_literal_value(value: float) -> float:
+    """The decimal a C source would write for this float32 (config keeps C's literals)."""
+    return float(np.format_float_positional(np.float32(value), unique=True))
+
+
 def build_semantic_map(
     yaml_path: str | Path,
     annotations: str | Path | Sequence[Annotation] | None = None,
@@ -456,9 +461,9 @@ def build_semantic_map(
         {
             "MAX_X": int(grid.shape[1]),
             "MAX_Y": int(grid.shape[0]),
-            "RESOLUTION": float(np.float32(res)),
-            "MCL_origin_x": ox,
-            "MCL_origin_y": oy,
+            "RESOLUTION": _c_literal_value(res),
+            "MCL_origin_x": _c_literal_value(ox),
+            "MCL_origin_y": _c_literal_value(oy),
             "TRUNC_DIST": int(trunc_dist),
         }
     )

@@ -171,3 +171,30 @@ def test_float_struct_bits_helper_sanity() -> None:
     # -0.0 written and read keeps its sign bit (guards the bits() helper used above)
     v = parse_c_arrays("float a[1] = {-0.0f};")["a"].values
     assert struct.pack("<f", float(v[0])) == b"\x00\x00\x00\x80"
+
+
+C_PIECES = st.sampled_from(
+    [
+        "float", "uint8_t", "uint16_t", "PI_L2", "a", "b", "[", "]", "[2]", "[]", "[3]", "=",
+        "{", "}", "{", "}", ",", ";", "-", "+", "1", "0x1F", "07", "09", "1.5", "1e400", ".5f",
+        "0x1p-3", "8f", "/*", "*/", "//", "\n", " ", "#define N 2\n", "N", "(", ")", "@", "'x'",
+        '"s"', "1e39f", "2.5e-50f", "65536",
+    ]
+)  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(C_PIECES, max_size=40))
+def test_parser_raises_only_cheadererror_on_any_text(pieces: list[str]) -> None:
+    text = " ".join(pieces)
+    try:
+        arrays = parse_c_arrays(text)
+    except CHeaderError:
+        return
+    for arr in arrays.values():
+        assert arr.values.shape == arr.dims
+
+
+def test_deep_nesting_is_an_error_not_a_crash() -> None:
+    with pytest.raises(CHeaderError, match="nested"):
+        parse_c_arrays("float a[1] = " + "{" * 5000 + "1" + "}" * 5000 + ";")

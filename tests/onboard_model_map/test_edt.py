@@ -56,10 +56,12 @@ def test_squared_edt_equals_brute_force(obstacles: np.ndarray) -> None:
 def test_limited_edt_is_exact_below_the_limit_and_clipped_above(
     obstacles: np.ndarray, limit: int
 ) -> None:
-    exact = brute_force_sq(obstacles)
-    assert np.array_equal(
-        squared_distance_transform(obstacles, limit=limit), np.minimum(exact, limit * limit)
-    )
+    cap = limit * limit
+    # no obstacle at all means infinitely far: clipped to the cap
+    expected = np.minimum(brute_force_sq(obstacles), cap)
+    if not obstacles.any():
+        expected[...] = cap
+    assert np.array_equal(squared_distance_transform(obstacles, limit=limit), expected)
 
 
 def test_sparse_obstacles_far_apart() -> None:

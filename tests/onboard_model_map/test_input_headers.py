@@ -17,7 +17,8 @@ from onboard_model.cheaders import (
     import_inputs_headers,
     validate_inputs,
 )
-from tests.onboard_model_map.ccompile import compile_and_run, needs_gcc
+
+from .ccompile import compile_and_run, needs_gcc
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"
 KEYS = ("odom", "scan", "detections")

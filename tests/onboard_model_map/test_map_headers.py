@@ -16,7 +16,8 @@ from onboard_model.cheaders import (
     map_header_text,
 )
 from onboard_model.map import SemanticMap
-from tests.onboard_model_map.ccompile import compile_and_run, needs_gcc
+
+from .ccompile import compile_and_run, needs_gcc
 
 GOLDEN_MAP = Path(__file__).resolve().parents[1] / "data" / "golden" / "map_lab.npz"
 
