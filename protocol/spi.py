@@ -245,6 +245,16 @@ class BoxPx:
     confidence: float
     class_id: int
 
+    def corners(self) -> tuple[float, float, float, float]:
+        """``(x1, y1, x2, y2)``: what the MCL's detection input means to hold (the
+        firmware's post-processing gets this wrong, see docs/protocol-gap9.md)."""
+        return (
+            self.cx - self.w / 2,
+            self.cy - self.h / 2,
+            self.cx + self.w / 2,
+            self.cy + self.h / 2,
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class Pose:

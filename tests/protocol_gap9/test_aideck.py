@@ -148,3 +148,13 @@ def test_arbitrary_packets_give_only_images_and_decode_errors(datas):
     for d in datas:
         for item in r.push_data(d):
             assert isinstance(item, (AideckImage, DecodeError))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=20))
+def test_decode_header_raises_only_decode_errors(raw):
+    try:
+        header = decode_header(raw)
+    except DecodeError:
+        return
+    assert header.encode() == raw

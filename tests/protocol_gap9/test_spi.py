@@ -184,6 +184,14 @@ def test_box_units_match_the_firmware_float32_arithmetic():
     assert BOX_UNIT_PX == float(unit) and CONFIDENCE_UNIT == float(np.float32(0.00787402))
 
 
+def test_box_corners():
+    px = Box(x=10, y=20, w=4, h=6, confidence=0, class_id=0).to_px()
+    x1, y1, x2, y2 = px.corners()
+    assert (x1 + x2) / 2 == pytest.approx(px.cx) and x2 - x1 == pytest.approx(px.w)
+    assert (y1 + y2) / 2 == pytest.approx(px.cy) and y2 - y1 == pytest.approx(px.h)
+    assert x1 == pytest.approx(BOX_UNIT_PX * 8) and y2 == pytest.approx(BOX_UNIT_PX * 23)
+
+
 def test_encode_box_px_inverts_to_px_for_every_int8():
     for v in range(-128, 128):
         px = Box(v, v, v, v, v, 1).to_px()

@@ -371,3 +371,17 @@ def test_decode_buffer_raises_only_decode_errors(btype, payload):
         decode_buffer(StreamerBuffer(btype, payload, 0))
     except DecodeError:
         pass
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=40))
+def test_decode_streamer_packet_raises_only_decode_errors(raw):
+    try:
+        pkt = decode_streamer_packet(raw)
+    except DecodeError:
+        return
+    # Padding is ignored on reading, so compare everything but the padding bytes.
+    again = pkt.encode()
+    assert len(again) == len(raw)
+    head = 10 if isinstance(pkt, BufferBegin) else 1
+    assert again[:head] == raw[:head] and again[len(again) - len(pkt.chunk) :] == pkt.chunk
