@@ -904,7 +904,7 @@ def resample(current: np.ndarray, nxt: np.ndarray, state: int) -> tuple[int, int
     """resample(current, next): normalises current's weights in place; if it resamples, writes
     next (w = 1) with one RNG draw. Returns (swapped, state after, source index per slot)."""
     n = current.shape[0]
-    eff = _normalise_eff(current)
+    eff = F32(_normalise_eff(current))
     src = np.arange(n, dtype=np.int64)
     if eff < EFF_COEFF * F32(n):
         u, state = lcg.draw(state)
@@ -935,13 +935,14 @@ def _prediction_sums(P, s, c):
 
 def sum_weights(particles) -> np.float32:
     """Sequential binary32 sum of the weights (the C's sum_weights)."""
-    return _seq_sum(np.ascontiguousarray(np.asarray(particles, F32)[:, 3]))
+    return F32(_seq_sum(np.ascontiguousarray(np.asarray(particles, F32)[:, 3])))
 
 
 def get_prediction(particles: np.ndarray, trig=None) -> tuple[np.float32, np.float32, np.float32]:
     """Weighted mean pose (x, y) and atan2f of the weighted sin/cos sums, as the C."""
     P = np.ascontiguousarray(particles, F32)
     c, s = _trig(P, trig)
-    sw, sx, sy, ss, sc = _prediction_sums(P, s, c)
+    # numba hands binary32 results back as Python floats (exactly); divide in binary32.
+    sw, sx, sy, ss, sc = (F32(v) for v in _prediction_sums(P, s, c))
     with np.errstate(divide="ignore", invalid="ignore"):
-        return F32(sx / sw), F32(sy / sw), F32(atan2f(ss, sc))
+        return sx / sw, sy / sw, F32(atan2f(ss, sc))

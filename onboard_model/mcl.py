@@ -224,6 +224,14 @@ class OnboardMcl:
     def rng_state(self) -> int:
         return int(self._rng)
 
+    @property
+    def last_ranges(self) -> np.ndarray:
+        """The 88 ranges as the MCL reads them from the latest ToF frame (a read-only view;
+        metres in ``intended``, shifted millimetres in ``deployed``; zero before a frame)."""
+        view = self._ranges.view()
+        view.flags.writeable = False
+        return view
+
     def _event(self, kind, row, det_row, pred, cmd, aux) -> Event:
         return Event(
             kind, int(row), int(det_row), int(self._rng), pred, cmd, int(aux), self._cur.copy()

@@ -1,0 +1,1 @@
+"""Tests of the bit-exact onboard MCL model (onboard_model/)."""
