@@ -35,11 +35,20 @@ class Sink(Protocol):
     def close(self) -> None: ...
 
 
+class Processor(Protocol):
+    """A stage between decoding and the sinks (the model, the HIL comparator): it sees every
+    decoded message in order and returns derived messages, which the later processors and
+    all sinks then see too."""
+
+    def on_message(self, msg: Decoded) -> list[Decoded]: ...
+
+
 class CoreLoop:
     def __init__(self, sinks: Iterable[Sink] = (), decoder: SessionDecoder | None = None,
-                 maxsize: int = 100_000) -> None:  # fmt: skip
+                 maxsize: int = 100_000, processors: Iterable[Processor] = ()) -> None:  # fmt: skip
         self.decoder = decoder or SessionDecoder()
         self.sinks: list[Sink] = list(sinks)
+        self.processors: list[Processor] = list(processors)
         self._queue: queue.Queue[RawPacket | None] = queue.Queue(maxsize)
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -74,11 +83,27 @@ class CoreLoop:
             if isinstance(item, DecodeFailure):
                 self._failure(item)
                 continue
-            self.messages[type(item.payload).__name__] += 1
-            out.append(item)
-            for sink in self.sinks:
-                self._call(sink, "on_message", item)
+            self._deliver(item, 0, out)
         return out
+
+    def _deliver(self, item: Decoded, first_processor: int, out: list[Decoded]) -> None:
+        self.messages[type(item.payload).__name__] += 1
+        out.append(item)
+        for sink in self.sinks:
+            self._call(sink, "on_message", item)
+        for i in range(first_processor, len(self.processors)):
+            proc = self.processors[i]
+            try:
+                derived = proc.on_message(item)
+            except Exception:  # noqa: BLE001 - counted and logged like a sink failure
+                name = f"{type(proc).__name__}.on_message"
+                self.sink_errors[name] += 1
+                if name not in self._logged:
+                    self._logged.add(name)
+                    log.exception("processor %s failed (logged once)", name)
+                continue
+            for d in derived:
+                self._deliver(d, i + 1, out)
 
     def _call(self, sink: Sink, method: str, arg: object) -> None:
         try:

@@ -51,3 +51,52 @@ class StreamRestart:
     """A link's byte stream started anew (a TCP reconnect): partial frames were dropped."""
 
     dropped_bytes: int
+
+
+# Derived messages: produced on the ground by processors (the model, the HIL comparator) and
+# fanned out to the sinks like decoded ones.
+
+
+@dataclass(frozen=True, slots=True)
+class ModelPose:
+    """The ground model's pose estimate (map frame, metres, radians)."""
+
+    x: float
+    y: float
+    yaw: float
+    event: str  # the MCL event that produced it: init / predict / resample
+    tick_ms: int | None = None  # tick of the ToF frame that led to it
+
+
+@dataclass(frozen=True, slots=True)
+class ModelParticles:
+    particles: object  # (N, 4) float32 array: x, y, theta, w (a copy, safe to keep)
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardPose:
+    """The drone's own pose estimate (RESULTS frame or console line), map frame."""
+
+    x: float
+    y: float
+    yaw: float
+    source: str  # "results" | "console"
+
+
+@dataclass(frozen=True, slots=True)
+class HilDivergence:
+    """Onboard vs model pose for the same inputs (metres / radians; 0 means bit-equal)."""
+
+    frame_index: int
+    dx: float
+    dy: float
+    dyaw: float
+    bit_exact: bool
+    first_divergent_frame: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """Periodic counters of the core loop and links (JSON-ready dict)."""
+
+    counters: dict
