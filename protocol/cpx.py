@@ -182,13 +182,13 @@ def _plausible_start_regex() -> re.Pattern[bytes]:
 _PLAUSIBLE = _plausible_start_regex()
 
 # Header byte lookups for the stream decoder's hot loop: None where _header_error objects.
-_BYTE0: list[tuple[CpxTarget, CpxTarget, bool] | None] = [
+_BYTE0: tuple[tuple[CpxTarget, CpxTarget, bool] | None, ...] = tuple(
     (_TARGET_BY_VALUE[v & 7], _TARGET_BY_VALUE[(v >> 3) & 7], bool(v & 0x40))
     if v & 7 in _TARGETS and (v >> 3) & 7 in _TARGETS and not v & 0x80
     else None
     for v in range(256)
-]
-_BYTE1: list[CpxFunction | None] = [_FUNCTION_BY_VALUE.get(v) for v in range(256)]
+)
+_BYTE1: tuple[CpxFunction | None, ...] = tuple(_FUNCTION_BY_VALUE.get(v) for v in range(256))
 
 
 @dataclass(slots=True)

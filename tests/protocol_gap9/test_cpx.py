@@ -241,3 +241,25 @@ def test_single_frame_decoders_raise_only_decode_errors(raw):
             fn(raw)
         except DecodeError:
             pass
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    st.one_of(
+        st.binary(min_size=4, max_size=4),
+        st.builds(
+            lambda n, d, s_, f, lp: struct.pack("<HBB", n, d | s_ << 3 | lp << 6, f),
+            st.integers(0, 1100),
+            st.integers(0, 7),
+            st.integers(0, 7),
+            st.integers(0, 0x4F),
+            st.integers(0, 1),
+        ),
+    )
+)
+def test_resync_scan_accepts_exactly_what_the_decoder_accepts(window):
+    from protocol.cpx import _PLAUSIBLE, _header_error
+
+    length = window[0] | window[1] << 8
+    accepted = 2 <= length <= 1022 and _header_error(window[2], window[3], 0) is None
+    assert (_PLAUSIBLE.fullmatch(window) is not None) == accepted
