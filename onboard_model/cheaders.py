@@ -407,37 +407,41 @@ def _float64_from_literal(lit: _Literal) -> float:
 
 def _convert(values: list, type_words: tuple[str, ...], where: str) -> np.ndarray:
     words = set(type_words)
-    if "float" in words:
-        out = np.zeros(len(values), dtype=np.float32)
-        for k, lit in enumerate(values):
-            if lit is not None:
-                out[k] = _float32_from_literal(lit)
-        return out
-    if "double" in words:
-        out64 = np.zeros(len(values), dtype=np.float64)
-        for k, lit in enumerate(values):
-            if lit is not None:
-                out64[k] = _float64_from_literal(lit)
-        return out64
-    dtype = _int_dtype(type_words)
-    if dtype is None:
-        raise CHeaderError(f"{where}: unsupported element type {' '.join(type_words)!r}")
-    info = np.iinfo(dtype)
-    ints = np.zeros(len(values), dtype=dtype)
-    for k, lit in enumerate(values):
+    if "float" in words or "double" in words:
+        dtype = np.dtype(np.float32 if "float" in words else np.float64)
+        convert = _float32_from_literal if dtype == np.float32 else _float64_from_literal
+    else:
+        int_dtype = _int_dtype(type_words)
+        if int_dtype is None:
+            raise CHeaderError(f"{where}: unsupported element type {' '.join(type_words)!r}")
+        dtype = int_dtype
+        info = np.iinfo(dtype)
+
+        def convert(lit: _Literal) -> int:
+            v = _int_literal(lit.text, lit.line)
+            if v is None:
+                raise CHeaderError(
+                    f"line {lit.line}: {where} is an integer array but holds {lit.text!r}"
+                )
+            v = -v if lit.negative else v
+            if not info.min <= v <= info.max:
+                raise CHeaderError(f"line {lit.line}: {v} does not fit {dtype} in {where}")
+            return v
+
+    # Big tables repeat few distinct literals (a map has a few dozen); convert each once.
+    cache: dict[tuple[bool, str], object] = {(False, "0"): dtype.type(0)}
+    out = []
+    zero = dtype.type(0)
+    for lit in values:
         if lit is None:
+            out.append(zero)
             continue
-        v = _int_literal(lit.text, lit.line)
-        if v is None:
-            raise CHeaderError(
-                f"line {lit.line}: {where} is an integer array but holds {lit.text!r}"
-            )
-        if lit.negative:
-            v = -v
-        if not info.min <= v <= info.max:
-            raise CHeaderError(f"line {lit.line}: {v} does not fit {dtype} in {where}")
-        ints[k] = v
-    return ints
+        key = (lit.negative, lit.text)
+        value = cache.get(key)
+        if value is None:
+            value = cache[key] = convert(lit)
+        out.append(value)
+    return np.array(out, dtype=dtype)
 
 
 def parse_c_arrays(text: str, defines: Mapping[str, int] | None = None) -> dict[str, CArray]:
