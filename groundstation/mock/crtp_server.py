@@ -907,7 +907,7 @@ class CrtpServer:
         with self._lock:
             now = self.clock()
             for direction in (Direction.UP, Direction.DOWN):
-                for packet in self.faults.flush(direction):
+                for packet in self.faults.flush(direction, self.elapsed()):
                     if direction is Direction.DOWN and self._client and self._sock:
                         try:
                             self._sock.sendto(packet, self._client)
@@ -924,6 +924,8 @@ class CrtpServer:
             tick = self.vehicle.stm32_tick_ms()
             values: Mapping[str, float] | None = None
             for block in list(self._blocks.values()):
+                if block.running and block.next_due_ms - tick > max(block.period_ms, 1):
+                    block.next_due_ms = tick + block.period_ms  # the tick stepped back
                 if not block.running or tick < block.next_due_ms:
                     continue
                 if values is None:

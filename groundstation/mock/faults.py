@@ -4,7 +4,7 @@ A fault plan is a list of rules, written as text (``--faults SPEC``) or built in
 Each rule is ``TARGET.KIND=VALUE[@START[+DURATION]]`` and rules are separated by commas::
 
     crtp.loss=0.05                 drop 5 % of CRTP datagrams, both directions, all the time
-    crtp.dup=0.02,crtp.reorder=0.1 duplicate 2 %, swap 10 % with the next datagram
+    crtp.dup=0.02,crtp.reorder=0.1 duplicate 2 %, hold 10 % back behind the next 1..4 datagrams
     crtp.corrupt=0.01              flip one random bit in 1 % of datagrams
     crtp.loss=0.5@10+5             50 % loss only between t = 10 s and t = 15 s
     crtp.drop=3@10                 the radio link is dead (nothing in, nothing out) for 3 s at t = 10 s
@@ -205,12 +205,6 @@ class FaultCounters:
 
 
 @dataclass
-class _Held:
-    data: bytes
-    direction: Direction
-
-
-@dataclass
 class LinkFaults:
     """The faults of one link (``crtp`` or ``cpx``), applied packet by packet.
 
@@ -230,7 +224,8 @@ class LinkFaults:
             raise ValueError(f"link must be one of {LINKS}, got {self.link!r}")
         self._rng = random.Random(f"{self.link}:{self.seed}")
         self._lock = threading.Lock()
-        self._held: dict[Direction, bytes | None] = {Direction.UP: None, Direction.DOWN: None}
+        # per direction: [packet, packets still to pass it, time held]
+        self._held: dict[Direction, list[list]] = {Direction.UP: [], Direction.DOWN: []}
 
     @classmethod
     def from_plan(cls, plan: FaultPlan, link: str, seed: int = 0) -> LinkFaults:
@@ -268,7 +263,7 @@ class LinkFaults:
     def clear(self) -> None:
         with self._lock:
             self.rules = []
-            self._held = {Direction.UP: None, Direction.DOWN: None}
+            self._held = {Direction.UP: [], Direction.DOWN: []}
 
     # queries -------------------------------------------------------------------------
     def _rate(self, kind: str, now: float) -> float:
@@ -298,7 +293,7 @@ class LinkFaults:
         with self._lock:
             if any(r.kind == "drop" and r.active(now) for r in self.rules):
                 self.counters.dropped_while_down += 1
-                self._held[direction] = None
+                self._held[direction] = []
                 return []
             rng = self._rng
             out: list[bytes] = []
@@ -318,24 +313,29 @@ class LinkFaults:
                 if dup and rng.random() < dup:
                     out.append(data)
                     self.counters.duplicated += 1
-            held = self._held[direction]
-            if held is not None:
-                # A held packet goes out after whatever came next: that is the reordering.
-                self._held[direction] = None
-                out.append(held)
-            elif out:
-                reorder = self._rate("reorder", now)
-                if reorder and rng.random() < reorder:
-                    self._held[direction] = out.pop(0)
-                    self.counters.reordered += 1
-            return out
+            # Held packets go out after 1..4 later ones: that is the reordering.
+            released: list[list] = []
+            still_held: list[list] = []
+            for entry in self._held[direction]:
+                entry[1] -= 1
+                (released if entry[1] <= 0 else still_held).append(entry)
+            reorder = self._rate("reorder", now)
+            if out and reorder and rng.random() < reorder:
+                still_held.append([out.pop(0), rng.randint(1, 4), now])
+                self.counters.reordered += 1
+            self._held[direction] = still_held
+            return out + [entry[0] for entry in released]
 
-    def flush(self, direction: Direction) -> list[bytes]:
-        """Release a packet held back for reordering (called when traffic pauses)."""
+    def flush(self, direction: Direction, now: float, max_hold_s: float = 0.05) -> list[bytes]:
+        """Release packets held back for reordering longer than ``max_hold_s`` (called
+        periodically, so a reordered packet is late, not lost, when traffic pauses)."""
         with self._lock:
             held = self._held[direction]
-            self._held[direction] = None
-            return [] if held is None else [held]
+            if not held:
+                return []
+            keep = [e for e in held if now - e[2] < max_hold_s]
+            self._held[direction] = keep
+            return [e[0] for e in held if now - e[2] >= max_hold_s]
 
 
 @dataclass

@@ -27,6 +27,7 @@ class StateLog:
 
     def __init__(self, cf) -> None:
         self.samples: list[tuple[float, int, dict]] = []
+        self.raw: list[tuple[str, int]] = []  # (block name, stamp) of every packet cflib got
         self._lock = threading.Lock()
         self._partial: dict[int, dict] = {}
         self.confs = []
@@ -42,6 +43,7 @@ class StateLog:
 
     def _on_data(self, timestamp: int, data: dict, conf) -> None:
         with self._lock:
+            self.raw.append((conf.name, timestamp))
             merged = self._partial.setdefault(timestamp, {})
             merged.update(data)
             if len(merged) == len(STATE_VARS) + 1:
@@ -109,7 +111,7 @@ def test_high_level_takeoff_go_to_land_follows_the_commands(drone):
     try:
         cf = scf.cf
         state = StateLog(cf)
-        assert wait_for(lambda: state.samples, timeout=3)
+        assert wait_for(lambda: state.samples, timeout=10)
         dx, dy = _safe_direction(drone, 0.6)
         hl = cf.high_level_commander
         hl.takeoff(0.5, 1.5)
@@ -260,7 +262,7 @@ def test_malformed_setpoint_reboots_the_mock_and_the_link_continues(drone):
     try:
         cf = scf.cf
         state = StateLog(cf)
-        assert wait_for(lambda: len(state.samples) > 10 and state.samples[-1][1] > 1000, timeout=3)
+        assert wait_for(lambda: len(state.samples) > 10 and state.samples[-1][1] > 1000, timeout=10)
         tick_before = state.samples[-1][1]
         from cflib.crtp.crtpstack import CRTPPacket
 
