@@ -33,13 +33,15 @@ def _frames() -> list[bytes]:
     return out
 
 
-def bench_appchannel(seconds: float = 1.5) -> float:
+def bench_appchannel(seconds: float = 1.5) -> tuple[float, float]:
+    """Returns (frames per wall-clock second, frames per CPU second of this process)."""
     frames = _frames()
     fragmenter = Fragmenter()
     reassembler = Reassembler()
     done = 0
     now = 0.0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     while True:
         for frame in frames:
             now += 0.001  # a plausible 1 kHz of messages, so expiry bookkeeping runs
@@ -49,8 +51,9 @@ def bench_appchannel(seconds: float = 1.5) -> float:
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
             break
+    cpu = time.process_time() - c0
     assert reassembler.stats.completed == done
-    return done / elapsed
+    return done / elapsed, done / cpu
 
 
 def _image_stream(n_images: int, width: int, height: int, bpp: int) -> bytes:
@@ -72,12 +75,14 @@ def _image_stream(n_images: int, width: int, height: int, bpp: int) -> bytes:
     return b"".join(parts)
 
 
-def bench_stream(seconds: float = 1.5, read_size: int = 65536) -> tuple[float, int]:
+def bench_stream(seconds: float = 1.5, read_size: int = 65536) -> tuple[float, float, int]:
+    """Returns (MB per wall-clock second, MB per CPU second, images decoded)."""
     stream = _image_stream(4, 640, 480, 2)
     n = len(stream)
     total = 0
     images = 0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     while True:
         decoder = CpxStreamDecoder()
         streamer = StreamerReassembler()
@@ -91,17 +96,25 @@ def bench_stream(seconds: float = 1.5, read_size: int = 65536) -> tuple[float, i
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
             break
-    return total / elapsed / 1e6, images
+    cpu = time.process_time() - c0
+    return total / elapsed / 1e6, total / cpu / 1e6, images
 
 
 def main() -> None:
-    fps = bench_appchannel()
-    print(f"appchannel fragment+reassemble: {fps:,.0f} frames/s (210-byte, 8 fragments each)")
-    mbps, images = bench_stream()
+    # Wall-clock rates suffer when other jobs share the cores; the CPU-time rate is the
+    # codec's own speed.
+    wall, cpu = bench_appchannel()
     print(
-        f"CPX stream + streamer reassembly + decode, 640x480x2 raw images, 64 KiB reads: "
-        f"{mbps:,.0f} MB/s ({images} images)"
+        f"appchannel fragment+reassemble (210-byte frames, 8 fragments): "
+        f"{wall:,.0f} frames/s wall, {cpu:,.0f} frames/s CPU"
     )
+    for read_size in (65536, 4096):
+        wall, cpu, images = bench_stream(read_size=read_size)
+        print(
+            f"CPX stream + streamer reassembly + decode_buffer, 640x480x2 raw images, "
+            f"{read_size // 1024} KiB reads: {wall:,.0f} MB/s wall, {cpu:,.0f} MB/s CPU "
+            f"({images} images)"
+        )
 
 
 if __name__ == "__main__":
