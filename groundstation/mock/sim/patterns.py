@@ -12,7 +12,9 @@ floor at the first waypoint to ``altitude`` (0.9 m, inside the MCL's 0.5-1.3 m h
   held at the last row; a header line is allowed.
 
 Between waypoints the drone turns on the spot to face the next leg, then flies it, both with
-a smooth rest-to-rest profile, so velocity and acceleration stay bounded.
+a smooth rest-to-rest profile, so velocity and acceleration stay bounded. Legs that would
+point the drone more than ``yaw_band`` (2.4 rad) away from its start yaw are flown sideways
+instead, so the odometry yaw never wraps at +-pi (the firmware's MCL has no wrap handling).
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ class WaypointLoop:
     takeoff_s: float = 3.0
     start_yaw: float = 0.0
     loop: bool = True
+    yaw_band: float | None = 2.4  # rad around start_yaw the heading stays in (None: free)
 
     def __post_init__(self) -> None:
         wp = np.asarray(self.waypoints, dtype=np.float64).reshape(-1, 2)
@@ -81,7 +84,7 @@ class WaypointLoop:
             length = float(math.hypot(d[0], d[1]))
             if length < 1e-9:
                 continue
-            heading = yaw + wrap_pi(math.atan2(d[1], d[0]) - yaw)
+            heading = self._leg_heading(math.atan2(d[1], d[0]), yaw)
             turn = abs(heading - yaw)
             if turn > 1e-9:
                 dur = max(turn / self.turn_rate, 0.5)
@@ -103,6 +106,19 @@ class WaypointLoop:
         self._legs = legs
         self._lap_s = t - self.takeoff_s
         self._lap_yaw = yaw - self.start_yaw
+
+    def _leg_heading(self, tangent: float, yaw: float) -> float:
+        """Face along the leg, unless that would take the yaw more than ``yaw_band`` from the
+        start yaw: then fly the leg sideways. The firmware's MCL does not wrap odometry yaw
+        (FORMAT.md §8), so a heading dithering around +-pi relative to the odometry frame
+        would scramble its particles' headings at every wrap."""
+        if self.yaw_band is None:
+            return yaw + wrap_pi(tangent - yaw)
+        for offset in (0.0, math.pi / 2, -math.pi / 2):
+            rel = wrap_pi(tangent + offset - self.start_yaw)
+            if abs(rel) <= self.yaw_band:
+                return self.start_yaw + rel
+        return self.start_yaw + wrap_pi(tangent - self.start_yaw)  # pragma: no cover
 
     @property
     def lap_s(self) -> float:
