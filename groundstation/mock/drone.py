@@ -260,7 +260,9 @@ class MockDrone:
 
     @property
     def map_name(self) -> str:
-        return f"{self.map.name} ({self.map.sha256()[:12]})"
+        digest = self.map.sha256
+        digest = digest() if callable(digest) else digest  # a method in older map versions
+        return f"{self.map.name} (sha256 {digest[:12]})"
 
     @property
     def mode(self) -> str:
