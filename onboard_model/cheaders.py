@@ -621,6 +621,35 @@ def export_map_headers(
     return map_path, edt_path
 
 
+_NUMERIC_DEFINE_RE = re.compile(
+    r"^[ \t]*#[ \t]*define[ \t]+([A-Za-z_][A-Za-z0-9_]*)[ \t]+\(?[ \t]*([+-]?)[ \t]*"
+    r"((?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?[fF]?|[0-9]+[eE][+-]?[0-9]+[fF]?"
+    r"|0[xX][0-9a-fA-F]+[uUlL]*|[0-9]+[uUlL]*)[ \t]*\)?[ \t]*(?://.*|/\*.*)?$",
+    re.MULTILINE,
+)
+
+
+def read_numeric_defines(path: str | Path) -> dict[str, float | int]:
+    """``#define NAME <number>`` lines of a C header (e.g. MCL_config.h), as C values.
+
+    Float literals are converted to float32 (``0.05f``) or kept as double (``0.05``) and
+    returned as Python floats; integers as ints. Defines with other bodies are skipped.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such header")
+    out: dict[str, float | int] = {}
+    for m in _NUMERIC_DEFINE_RE.finditer(p.read_text(encoding="utf-8")):
+        name, sign, text = m.groups()
+        value = _int_literal(text, 0)
+        if value is None:
+            lit = _Literal(sign == "-", text, 0)
+            out[name] = float(_float64_from_literal(lit))
+        else:
+            out[name] = -value if sign == "-" else value
+    return out
+
+
 def import_map_headers(
     map_h: str | Path,
     edt_h: str | Path,
@@ -630,18 +659,34 @@ def import_map_headers(
     origin_x: float | None = None,
     origin_y: float | None = None,
     name: str | None = None,
+    mcl_config: str | Path | None = None,
     defines: Mapping[str, int] | None = None,
 ) -> SemanticMap:
     """A SemanticMap from the firmware's ``map.h``/``edt.h``.
 
     The headers hold only the grids. Geometry and the MCL parameters that travel with a map
     (angles, thresholds, classes, config) come from ``template`` (default: the lab map, whose
-    values are the firmware's MCL_config.h), overridden by the keyword arguments.
+    values are the firmware's MCL_config.h). ``mcl_config`` (a path to the firmware's
+    ``inc/MCL_config.h``) supplies RESOLUTION, MCL_origin_x/y and checks MAX_X/MAX_Y against
+    the arrays; explicit keyword arguments override both.
     """
     grid = read_c_array(map_h, MAP_ARRAY, dtype=np.uint16, defines=defines)
     edt = read_c_array(edt_h, EDT_ARRAY, dtype=np.uint8, defines=defines)
     if grid.ndim != 2 or grid.shape != edt.shape:
         raise CHeaderError(f"{MAP_ARRAY} {grid.shape} and {EDT_ARRAY} {edt.shape} differ in shape")
+    if mcl_config is not None:
+        cfg = read_numeric_defines(mcl_config)
+        for key, size in (("MAX_X", grid.shape[1]), ("MAX_Y", grid.shape[0])):
+            if key in cfg and int(cfg[key]) != size:
+                raise CHeaderError(
+                    f"{mcl_config}: {key} is {cfg[key]} but the map arrays have {size}"
+                )
+        for key in ("RESOLUTION", "MCL_origin_x", "MCL_origin_y"):
+            if key not in cfg:
+                raise CHeaderError(f"{mcl_config}: no numeric #define {key}")
+        resolution = cfg["RESOLUTION"] if resolution is None else resolution
+        origin_x = cfg["MCL_origin_x"] if origin_x is None else origin_x
+        origin_y = cfg["MCL_origin_y"] if origin_y is None else origin_y
     base = template if template is not None else SemanticMap.lab()
     res = base.resolution if resolution is None else float(np.float32(resolution))
     ox = base.origin_x if origin_x is None else float(np.float32(origin_x))

@@ -51,6 +51,11 @@ def register(subparsers: Any) -> None:
         "--map-out", metavar="FILE", help="also convert map.h/edt.h into this map .npz"
     )
     parser.add_argument("--map-dir", metavar="DIR", help="folder with map.h/edt.h (default: DIR)")
+    parser.add_argument(
+        "--mcl-config",
+        metavar="FILE",
+        help="the firmware's inc/MCL_config.h: map geometry for --map-out (default: the lab's)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -69,7 +74,9 @@ def run(args: argparse.Namespace) -> int:
         )
         if args.map_out:
             map_dir = Path(args.map_dir) if args.map_dir else src
-            smap = import_map_headers(map_dir / "map.h", map_dir / "edt.h")
+            smap = import_map_headers(
+                map_dir / "map.h", map_dir / "edt.h", mcl_config=args.mcl_config
+            )
             smap.to_npz(args.map_out)
             sys.stdout.write(
                 f"{args.map_out}: map {smap.max_x} x {smap.max_y} cells, sha256 {smap.sha256}\n"

@@ -274,3 +274,22 @@ def test_literal_writer_is_what_the_headers_use(tmp_path: Path) -> None:
     export_inputs_headers(inputs, tmp_path)
     text = (tmp_path / "odom.h").read_text()
     assert c_float_literal(inputs["odom"][1, 1]) == "-0.0f" and "-0.0f" in text
+
+
+def test_cli_import_firmware_map_with_mcl_config(tmp_path: Path) -> None:
+    from onboard_model.map import SemanticMap
+    from onboard_model.mapbuild import build_semantic_map
+
+    from .test_map_headers import MCL_CONFIG_LIKE
+
+    tiny = build_semantic_map(GOLDEN.parent / "floorplan" / "tiny.yaml")
+    export_inputs_headers(load_inputs("seq_b"), tmp_path / "in")
+    tiny.to_headers(tmp_path / "map")
+    (tmp_path / "MCL_config.h").write_text(MCL_CONFIG_LIKE)
+    args = ["import-firmware", str(tmp_path / "in"), "-o", str(tmp_path / "i.npz")]
+    args += ["--map-out", str(tmp_path / "m.npz"), "--map-dir", str(tmp_path / "map")]
+    assert cli_main([*args, "--mcl-config", str(tmp_path / "MCL_config.h")]) == 0
+    assert SemanticMap.from_npz(tmp_path / "m.npz").sha256 == tiny.sha256
+    # a MAX_Y in the config that does not match the arrays is an error
+    (tmp_path / "MCL_config.h").write_text(MCL_CONFIG_LIKE.replace("MAX_Y ( 16 )", "MAX_Y 302"))
+    assert cli_main([*args, "--mcl-config", str(tmp_path / "MCL_config.h")]) == 1

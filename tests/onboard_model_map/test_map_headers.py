@@ -14,6 +14,7 @@ from onboard_model.cheaders import (
     export_map_headers,
     import_map_headers,
     map_header_text,
+    read_numeric_defines,
 )
 from onboard_model.map import SemanticMap
 
@@ -123,3 +124,51 @@ int main(void) {
     grid = np.fromfile(tmp_path / "map.bin", dtype="<u2").reshape(302, 371)
     edt = np.fromfile(tmp_path / "edt.bin", dtype="u1").reshape(302, 371)
     assert np.array_equal(grid, lab.grid) and np.array_equal(edt, lab.edt)
+
+
+MCL_CONFIG_LIKE = """
+#ifndef CONFIG_H
+#define CONFIG_H
+#define PARTICLE_NUM 1024 // a comment
+#define RESOLUTION 0.1f
+#define MAX_X 24
+#define MAX_Y ( 16 )
+#define MCL_origin_x -0.95f   /* trailing block comment */
+#define MCL_origin_y -0.55
+#define NOT_A_NUMBER (MAX_X * 2)
+#define FLAG
+#endif
+"""
+
+
+def test_read_numeric_defines(tmp_path: Path) -> None:
+    p = tmp_path / "MCL_config.h"
+    p.write_text(MCL_CONFIG_LIKE)
+    d = read_numeric_defines(p)
+    assert d == {
+        "PARTICLE_NUM": 1024,
+        "RESOLUTION": float(np.float32(0.1)),
+        "MAX_X": 24,
+        "MAX_Y": 16,
+        "MCL_origin_x": float(np.float32(-0.95)),
+        "MCL_origin_y": -0.55,
+    }
+
+
+def test_import_with_mcl_config_geometry(tmp_path: Path) -> None:
+    from onboard_model.mapbuild import build_semantic_map
+
+    plan = Path(__file__).resolve().parents[1] / "data" / "floorplan" / "tiny.yaml"
+    tiny = build_semantic_map(plan)
+    map_h, edt_h = tiny.to_headers(tmp_path)
+    cfg = tmp_path / "MCL_config.h"
+    cfg.write_text(MCL_CONFIG_LIKE)
+    back = import_map_headers(map_h, edt_h, mcl_config=cfg)
+    assert back.sha256 == tiny.sha256
+    assert back.config["MCL_origin_x"] == -0.95 and back.config["MAX_X"] == 24
+    cfg.write_text(MCL_CONFIG_LIKE.replace("MAX_X 24", "MAX_X 25"))
+    with pytest.raises(CHeaderError, match="MAX_X is 25 but the map arrays have 24"):
+        import_map_headers(map_h, edt_h, mcl_config=cfg)
+    cfg.write_text("#define MAX_X 24\n")
+    with pytest.raises(CHeaderError, match="no numeric #define RESOLUTION"):
+        import_map_headers(map_h, edt_h, mcl_config=cfg)
