@@ -91,6 +91,9 @@ def _f32_neighbour(f: np.float32, toward: float) -> np.float32:
         return np.nextafter(f, np.float32(math.copysign(math.inf, toward - float(f))))
 
 
+_FLT_OVERFLOW_MIDPOINT = Fraction(2**128 - 2**103)
+
+
 def fraction_to_float32(q: Fraction) -> np.float32:
     """Round an exact rational to the nearest binary32, ties to even (C's literal rounding)."""
     if q == 0:
@@ -102,7 +105,10 @@ def fraction_to_float32(q: Fraction) -> np.float32:
     with np.errstate(over="ignore"):
         f = np.float32(d)
     if not np.isfinite(f):
-        raise CHeaderError(f"literal {d!r} overflows float")
+        # Only values below the midpoint between FLT_MAX and 2^128 round to FLT_MAX.
+        if abs(q) >= _FLT_OVERFLOW_MIDPOINT:
+            raise CHeaderError(f"literal {d!r} overflows float")
+        f = np.float32(math.copysign(float(np.finfo(np.float32).max), d))
     best = f
     best_err = abs(Fraction(float(f)) - q)
     with np.errstate(over="ignore"):
@@ -122,7 +128,9 @@ def decimal_to_float32(text: str) -> np.float32:
     with np.errstate(over="ignore"):
         f = np.float32(d)
     if not np.isfinite(f):
-        raise CHeaderError(f"float literal {text!r} overflows float")
+        if math.isinf(d):
+            raise CHeaderError(f"float literal {text!r} overflows float")
+        return fraction_to_float32(Fraction(text))  # decides the FLT_MAX boundary exactly
     if float(f) != d:
         # Double rounding can only go wrong when the binary64 value sits exactly on a
         # binary32 midpoint; then the exact decimal decides.

@@ -198,3 +198,15 @@ def test_parser_raises_only_cheadererror_on_any_text(pieces: list[str]) -> None:
 def test_deep_nesting_is_an_error_not_a_crash() -> None:
     with pytest.raises(CHeaderError, match="nested"):
         parse_c_arrays("float a[1] = " + "{" * 5000 + "1" + "}" * 5000 + ";")
+
+
+def test_float_max_boundary_is_decided_exactly() -> None:
+    flt_max = np.finfo(np.float32).max
+    mid = Fraction(2**128 - 2**103)  # halfway between FLT_MAX and 2^128
+    below = _exact_decimal(mid - Fraction(2**40), 60)
+    assert decimal_to_float32(below) == flt_max
+    assert fraction_to_float32(-(mid - 1)) == -flt_max
+    with pytest.raises(CHeaderError, match="overflows"):
+        decimal_to_float32(_exact_decimal(mid, 60))
+    with pytest.raises(CHeaderError, match="overflows"):
+        fraction_to_float32(mid)
