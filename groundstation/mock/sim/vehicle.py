@@ -438,14 +438,10 @@ class Vehicle:
         if not self.can_fly:
             return c.EBUSY
         cur_pos, cur_yaw = self._hl_reference(t)
-        odo = self.odometry
         if isinstance(cmd, c.HlTakeoff | c.HlLand):
-            yaw1 = odo.yaw if cmd.use_current_yaw else _unwrap_near(cmd.yaw_rad, cur_yaw)
+            yaw1 = cur_yaw if cmd.use_current_yaw else _unwrap_near(cmd.yaw_rad, cur_yaw)
             goal = (cur_pos[0], cur_pos[1], float(cmd.height))
             landing = isinstance(cmd, c.HlLand)
-            if not landing and self._segment is None and self._hl_hold is None:
-                cur_pos = (odo.x, odo.y, odo.z)
-                goal = (odo.x, odo.y, float(cmd.height))
         else:
             if cmd.relative:
                 goal = (cur_pos[0] + cmd.x, cur_pos[1] + cmd.y, cur_pos[2] + cmd.z)
