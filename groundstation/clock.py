@@ -28,10 +28,11 @@ session aligns time identically to the live one.
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 NS_PER_MS = 1_000_000
 NS_PER_US = 1_000
@@ -46,6 +47,10 @@ class ClockFitConfig:
     min_span_ns: int = 2_000_000_000  # below this span the drift is assumed zero
     max_drift_ppm: float = 1000.0  # a fitted slope beyond this is rejected as noise
     sender_quantum_ns: int = NS_PER_MS  # sender stamps are floor(true time / quantum)
+    # Where in its quantum a stamped event lies: None = anywhere (free-running sampling, the
+    # default: the event is at stamp + quantum / 2 on average); a fraction in [0, 1) for
+    # stamps taken at a fixed phase, e.g. 0.0 for work driven by the tick interrupt itself.
+    stamp_phase: float | None = None
     below_tolerance_ns: int = 5_000_000  # arrival this far "before" the line is inconsistent
     above_tolerance_ns: int = 1_000_000_000  # arrival this late is inconsistent (reset?)
     confirm_samples: int = 5  # consecutive inconsistent samples that confirm a step
@@ -54,7 +59,9 @@ class ClockFitConfig:
     floor_hold_ns: int = 2_000_000_000  # ... for this long (sender time) means a step back
     floor_hold_samples: int = 10  # ... over at least this many samples
     reorder_tolerance_ns: int = 1_000_000_000  # sender time may go back this much (reordering)
-    debias_samples: int = 12  # lowest residuals used to estimate the floor (0: no debias)
+    debias_samples: int = 400  # at most this many lowest residuals estimate the floor (0: off)
+    debias_reach: float = 0.8  # ... those within this many sender quanta of the line
+    keep_low_ns: int = 3_000_000  # samples this close to the line are kept for the floor fit
     target_fraction: float = 0.5  # where in the window the envelope line is anchored
     refit_ns: int = 500_000_000  # refit at least this often (sender time) once warmed up
     refit_below_ns: int = 50_000  # ... or at once when a sample lands this far below the line
@@ -99,6 +106,7 @@ class ClockFit:
         self._ref_offset: int = 0
         # bins: [bin_index, x (sender - ref, ns), y (offset - ref_offset, ns)] in bin order
         self._bins: deque[list] = deque()
+        self._low: deque[tuple[int, int]] = deque()  # (x, y) of samples near the floor
         self._samples_in_window = 0
         self._newest_sender: int | None = None
         self._pending: list[tuple[int, int]] = []
@@ -204,12 +212,21 @@ class ClockFit:
                 bins.appendleft([index, x, y])
                 self._dirty = True
         self._samples_in_window += 1
+        if self._line is None or len(bins) < 50:
+            self._low.append((x, y))
+        else:
+            xc, yc, slope = self._line
+            if y - (yc + slope * (x - xc)) < cfg.keep_low_ns:
+                self._low.append((x, y))
         if self._newest_sender is None or sender_ns > self._newest_sender:
             self._newest_sender = sender_ns
         # Slide the window.
         oldest = (self._newest_sender - self._ref_sender - cfg.window_ns) // cfg.bin_ns
         while bins and bins[0][0] < oldest:
             bins.popleft()  # the periodic refit picks this up
+        low = self._low
+        while low and low[0][0] // cfg.bin_ns < oldest:
+            low.popleft()
         if not self._dirty and self._line is not None:
             xc, yc, slope = self._line
             if y < yc + slope * (x - xc) - cfg.refit_below_ns:
@@ -259,37 +276,40 @@ class ClockFit:
             lowest = min(range(n), key=ys.__getitem__)
             line = (float(xs[lowest]), float(ys[lowest]), 0.0)
         # The line rests on the lowest samples, which still sit above the true floor by
-        # roughly the gap between consecutive lowest samples. Near the floor the stamp's
-        # uniform quantisation convolved with any latency density that is flat there gives
-        # a CDF growing like r**2, so the j-th lowest residual grows like sqrt(j): regress the
-        # lowest residuals on sqrt(j) and move the line down by the intercept.
+        # roughly the gap between consecutive lowest samples. Near the floor, a stamp's
+        # uniform quantisation convolved with a latency density that is flat there gives a CDF
+        # growing like r**2, so the j-th lowest residual grows like sqrt(j) (like j for stamps
+        # at a fixed phase, where only the latency density is left): regress the lowest
+        # residuals (all samples kept near the floor, up to debias_reach quanta) on sqrt(j) and
+        # move the line down by the intercept.
         xc, yc, slope = line
-        residuals = heapq.nsmallest(
-            cfg.debias_samples,
-            (y - (yc + slope * (x - xc)) for x, y in zip(xs, ys, strict=True)),
-        )
-        support = 2 if slope != 0.0 else 1
-        ranks = [math.sqrt(j + 1) for j in range(support, len(residuals))]
-        used = residuals[support:]
+        low = np.array(self._low, dtype=np.float64).reshape(-1, 2)
+        z = np.sort(low[:, 1] - (yc + slope * (low[:, 0] - xc)))
+        reach = cfg.debias_reach * cfg.sender_quantum_ns
+        k = int(np.searchsorted(z, reach, side="right"))
+        k = min(max(k, 8), cfg.debias_samples, len(z))
+        support = 2 if slope != 0.0 else 1  # residuals of the points the line rests on: 0
+        used = z[support:k]
         delta = 0.0
         sigma = float(cfg.sender_quantum_ns)
         if cfg.debias_samples and len(used) >= 4:
-            m = len(used)
-            mean_r = sum(ranks) / m
-            mean_y = sum(used) / m
-            sxx = sum((r - mean_r) ** 2 for r in ranks)
-            beta = sum((r - mean_r) * (v - mean_y) for r, v in zip(ranks, used, strict=True)) / sxx
-            alpha = mean_y - beta * mean_r
-            delta = min(max(-alpha, 0.0), 2.0 * cfg.sender_quantum_ns)
-            dof = max(m - 2, 1)
-            s2 = sum((v - alpha - beta * r) ** 2 for r, v in zip(ranks, used, strict=True)) / dof
-            se_alpha = math.sqrt(s2 * (1.0 / m + mean_r**2 / sxx))
+            ranks = np.arange(support + 1, k + 1, dtype=np.float64)
+            if cfg.stamp_phase is None:
+                ranks = np.sqrt(ranks)
+            beta, alpha = np.polyfit(ranks, used, 1)
+            delta = min(max(-float(alpha), 0.0), 2.0 * cfg.sender_quantum_ns)
+            fitted = alpha + beta * ranks
+            dof = max(len(used) - 2, 1)
+            s2 = float(np.sum((used - fitted) ** 2)) / dof
+            mean_r = float(ranks.mean())
+            sxx = float(np.sum((ranks - mean_r) ** 2))
+            se_alpha = math.sqrt(s2 * (1.0 / len(used) + mean_r**2 / sxx))
             # The order statistics are strongly correlated, so the regression's standard error
             # alone is far too optimistic; in simulation (docs/time.md) the RMS error of the
             # corrected line tracks the size of the correction itself across latency laws.
             sigma = max(math.hypot(se_alpha, delta), 1.0)
-        elif used:
-            sigma = max(sum(used) / len(used), 1.0)
+        elif len(used):
+            sigma = max(float(used.mean()), 1.0)
         self._line = (xc, yc - delta, slope)
         self._floor_sigma_ns = sigma
 
@@ -424,7 +444,9 @@ class ClockModel:
         continuous STM32 time (e.g. from :meth:`gap9_to_tick_ms`)."""
         sender = float(tick_ms) * NS_PER_MS
         if quantized:
-            sender += self.config.tick.sender_quantum_ns / 2
+            cfg = self.config.tick
+            phase = 0.5 if cfg.stamp_phase is None else cfg.stamp_phase
+            sender += cfg.sender_quantum_ns * phase
         host = self.tick_fit.to_receiver_ns(sender)
         return None if host is None else round(host)
 
@@ -444,8 +466,10 @@ class ClockModel:
 
     def tick_uncertainty_ns(self, tick_ms: float | None = None) -> float:
         """1-sigma error estimate of :meth:`tick_to_host_ns` for an integer tick stamp:
-        the fit's uncertainty combined with the uniform quantisation (quantum / sqrt(12))."""
-        q = self.config.tick.sender_quantum_ns / math.sqrt(12.0)
+        the fit's uncertainty combined with the uniform quantisation (quantum / sqrt(12)) when
+        the stamp phase is unknown."""
+        cfg = self.config.tick
+        q = cfg.sender_quantum_ns / math.sqrt(12.0) if cfg.stamp_phase is None else 0.0
         at = None if tick_ms is None else float(tick_ms) * NS_PER_MS
         return math.hypot(self.tick_fit.uncertainty_ns(at), q)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from groundstation.clock import ClockFit, ClockModel
+from groundstation.clock import ClockFit, ClockFitConfig, ClockModel, ClockModelConfig
 
 MS = 1_000_000  # ns
 STM32_ORIGIN_MS = 86_400_123.456  # STM32 time (continuous ms) when the simulations start
@@ -58,13 +58,17 @@ def tick_link(
     seed: int = 0,
     tick_jumps: tuple[tuple[float, float], ...] = (),
     stall: tuple[float, float] | None = None,
+    phase_ms: float | None = None,
 ) -> TickLink:
     """``tick_jumps``: (at_s, new_minus_old_ms) steps of the STM32 clock (a reset is a jump
     back to near zero). ``stall``: (from_s, to_s) during which nothing is delivered; the
-    backlog arrives at ``to_s``."""
+    backlog arrives at ``to_s``. ``phase_ms``: stamps taken that long after a tick boundary
+    (timer-driven sampling) instead of at random phases."""
     rng = np.random.default_rng(seed)
     n = int(duration_s * rate_hz)
     elapsed_ms = np.arange(n) * (1000.0 / rate_hz) + rng.uniform(0, 500.0 / rate_hz, n)
+    if phase_ms is not None:
+        elapsed_ms = np.floor(elapsed_ms) + (1.0 - STM32_ORIGIN_MS % 1.0) + phase_ms
     # The host clock runs drift_ppm faster than the STM32's.
     host_true = HOST_ORIGIN_NS + elapsed_ms * MS * (1.0 + drift_ppm * 1e-6)
     true_ms = STM32_ORIGIN_MS + elapsed_ms
@@ -120,6 +124,22 @@ def test_without_half_tick_correction_the_error_is_biased() -> None:
         err.append(model.tick_to_host_ns(int(link.tick[k]), quantized=False) - link.host_true[k])
     after = (link.host_true - link.host_true[0]) > WARMUP_S * 1e9
     assert np.mean(np.array(err)[after]) == pytest.approx(-0.5 * MS, abs=0.15 * MS)
+
+
+def test_timer_driven_stamps_with_a_known_phase() -> None:
+    """Stamps taken right after the tick interrupt (phase 0.05 ms): with the phase configured
+    the error shrinks to the fit error; the default (phase unknown) is biased late, since it
+    places each event mid-tick, but stays within 1 ms."""
+    link = tick_link(seed=8, phase_ms=0.05)
+    assert np.allclose(link.true_ms - link.tick, 0.05)
+    after = (link.host_true - link.host_true[0]) > WARMUP_S * 1e9
+    known = ClockModel(ClockModelConfig(tick=ClockFitConfig(stamp_phase=0.05)))
+    err = link.run(known)[after]
+    assert percentiles_ms(err)[1] < 0.5
+    assert known.tick_uncertainty_ns() < 0.3 * MS
+    unknown = link.run(ClockModel())[after]
+    assert np.mean(unknown) > 0.1 * MS
+    assert percentiles_ms(unknown)[1] < 1.0
 
 
 def test_uncertainty_tracks_the_fit_error() -> None:
