@@ -293,3 +293,23 @@ def test_cli_import_firmware_map_with_mcl_config(tmp_path: Path) -> None:
     # a MAX_Y in the config that does not match the arrays is an error
     (tmp_path / "MCL_config.h").write_text(MCL_CONFIG_LIKE.replace("MAX_Y ( 16 )", "MAX_Y 302"))
     assert cli_main([*args, "--mcl-config", str(tmp_path / "MCL_config.h")]) == 1
+
+
+def test_firmware_headers_replay_bit_exact_in_verify(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    # The whole chain a user runs: golden inputs and the lab map as firmware headers, back
+    # through import-firmware, then the bit-exact model against the C trace.
+    from onboard_model import verify
+    from onboard_model.map import SemanticMap
+
+    export_inputs_headers(load_inputs("seq_b"), tmp_path)
+    SemanticMap.lab().to_headers(tmp_path)
+    inputs, map_npz = tmp_path / "inputs.npz", tmp_path / "map.npz"
+    args = ["import-firmware", str(tmp_path), "-o", str(inputs), "--map-out", str(map_npz)]
+    assert cli_main([*args, "--seed", "5", "--particle-num", "1024"]) == 0
+    trace = GOLDEN / "seq_b.trace.npz"
+    rc = verify.main([str(inputs), str(trace), "--map", str(map_npz), "--no-progress"])
+    out = capsys.readouterr().out
+    assert "events bit-exact: 212/212" in out
+    assert rc == 0
