@@ -67,6 +67,7 @@ LINK_SILENT_RESET_S = 1.0  # FW: radio "connected" = a packet within 1000 ms
 APP_FRAGMENT_DATA = 28
 APP_REASSEMBLY_TIMEOUT_S = 0.2
 TIMESTAMP_FORWARD_MIN_MS = 1000
+LOG_CATCH_UP_PERIODS = 8
 
 # firmware errno values used on the wire
 ENOENT = errno.ENOENT  # 2
@@ -926,22 +927,27 @@ class CrtpServer:
             for block in list(self._blocks.values()):
                 if block.running and block.next_due_ms - tick > max(block.period_ms, 1):
                     block.next_due_ms = tick + block.period_ms  # the tick stepped back
-                if not block.running or tick < block.next_due_ms:
-                    continue
-                if values is None:
-                    values = self.vehicle.log_values()
-                # Stamped with the tick the block's timer fired at (the firmware's worker
-                # runs within a tick of it); our service loop's own lateness is not modelled.
-                stamp = block.next_due_ms if block.period_ms else tick
-                payload = bytearray([block.block_id])
-                payload += (stamp & 0xFFFFFF).to_bytes(3, "little")
-                for var, fetch in block.ops:
-                    payload += pack_log_value(values.get(var.full_name, 0.0), fetch)
-                self.send(PORT_LOG, 2, bytes(payload))
-                self.stats.log_packets += 1
-                if block.period_ms == 0:
-                    block.running = False
-                    continue
-                block.next_due_ms += block.period_ms
-                if block.next_due_ms <= tick:  # fell behind (a stall): no burst of catch-up
+                # A late service call (the simulation took a while) sends the few periods
+                # it missed with their own stamps (carrying current values), as the
+                # firmware's timer would have; a clock step or a long stall resynchronises.
+                behind = tick - block.next_due_ms
+                if block.period_ms and behind >= LOG_CATCH_UP_PERIODS * block.period_ms:
+                    block.next_due_ms = tick
+                for _ in range(LOG_CATCH_UP_PERIODS):
+                    if not block.running or tick < block.next_due_ms:
+                        break
+                    if values is None:
+                        values = self.vehicle.log_values()
+                    stamp = block.next_due_ms if block.period_ms else tick
+                    payload = bytearray([block.block_id])
+                    payload += (stamp & 0xFFFFFF).to_bytes(3, "little")
+                    for var, fetch in block.ops:
+                        payload += pack_log_value(values.get(var.full_name, 0.0), fetch)
+                    self.send(PORT_LOG, 2, bytes(payload))
+                    self.stats.log_packets += 1
+                    if block.period_ms == 0:
+                        block.running = False
+                        break
+                    block.next_due_ms += block.period_ms
+                if block.running and block.next_due_ms <= tick:
                     block.next_due_ms = tick + block.period_ms

@@ -1,0 +1,146 @@
+"""Long-run health of the mock drone: 15 Hz schedule drift and memory.
+
+Runs a MockDrone in real time with the clients a bridge would have (cflib logging
+stateEstimate at 100 Hz and reading the app channel, a TCP client reading the CPX stream),
+then prints:
+
+* the TOF_MEASUREMENT schedule: frames sent vs the count the STM32 clock calls for, and
+  the lateness (host send time minus the frame's true time) at the start and the end of the
+  run, with its linear trend in ms per minute (a drifting schedule shows a trend; a sound
+  one only jitter of about one stepping period);
+* the stepping thread's worst lateness;
+* RSS (VmRSS) sampled every few seconds after a warm-up, and its linear trend in KiB per
+  minute (a leak shows a steady slope).
+
+``MOCK_BENCH_SECONDS`` (default 60) sets the run length; ``python -m bench.bench_mock
+--seconds 600`` runs the 10-minute check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import threading
+import time
+
+import numpy as np
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def _cpx_reader(address: tuple[str, int], stop: threading.Event, counter: list[int]) -> None:
+    sock = socket.create_connection(address, timeout=2.0)
+    sock.settimeout(0.2)
+    try:
+        while not stop.is_set():
+            try:
+                data = sock.recv(1 << 16)
+            except TimeoutError:
+                continue
+            if not data:
+                break
+            counter[0] += len(data)
+    finally:
+        sock.close()
+
+
+def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[str, float]:
+    import cflib.crtp
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    from groundstation.mock.drone import MockDrone
+
+    cflib.crtp.init_drivers()
+    stop = threading.Event()
+    cpx_bytes = [0]
+    log_packets = [0]
+    app_packets = [0]
+    rss: list[tuple[float, int]] = []
+    with MockDrone(udp_port=0, cpx_port=0, pattern="tour") as drone:
+        scf = SyncCrazyflie(drone.crtp_uri, cf=Crazyflie(rw_cache=None))
+        scf.open_link()
+        conf = LogConfig("state", period_in_ms=10)
+        for name in ("x", "y", "z", "roll", "pitch", "yaw"):
+            conf.add_variable(f"stateEstimate.{name}", "float")
+        conf.data_received_cb.add_callback(
+            lambda *_: log_packets.__setitem__(0, log_packets[0] + 1)
+        )
+        scf.cf.log.add_config(conf)
+        conf.start()
+        scf.cf.appchannel.packet_received.add_callback(
+            lambda _d: app_packets.__setitem__(0, app_packets[0] + 1)
+        )
+        reader = threading.Thread(
+            target=_cpx_reader, args=(drone.cpx_address, stop, cpx_bytes), daemon=True
+        )
+        reader.start()
+        t0 = time.monotonic()
+        while (elapsed := time.monotonic() - t0) < seconds:
+            time.sleep(min(sample_s, max(0.0, seconds - elapsed)))
+            rss.append((time.monotonic() - t0, _rss_kib()))
+        sched = drone.schedule
+        lateness = np.array(sched.tof_lateness_s)
+        true_t = np.array(sched.tof_true_times)
+        tof_frames = sched.tof_frames
+        sim_t = drone.sim_time()
+        stm32_rate = drone.sim.clocks.stm32.rate
+        tof_rate = drone.sim.config.tof_rate_hz
+        max_step_late = sched.max_step_lateness_s
+        images = sched.images
+        stop.set()
+        conf.stop()
+        scf.close_link()
+        reader.join(timeout=2)
+    expected = sim_t * stm32_rate * tof_rate
+    slope_ms_per_min = (
+        float(np.polyfit(true_t, lateness * 1e3, 1)[0] * 60.0) if len(true_t) > 2 else 0.0
+    )
+    head = lateness[: min(150, len(lateness))]
+    tail = lateness[-min(150, len(lateness)) :]
+    rss_arr = np.array([(t, kib) for t, kib in rss if t >= warmup_s], dtype=float)
+    rss_slope = (
+        float(np.polyfit(rss_arr[:, 0], rss_arr[:, 1], 1)[0] * 60.0) if len(rss_arr) > 2 else 0.0
+    )
+    return {
+        "seconds": sim_t,
+        "tof_frames": tof_frames,
+        "tof_expected": expected,
+        "tof_late_ms_p50_start": float(np.median(head) * 1e3),
+        "tof_late_ms_p50_end": float(np.median(tail) * 1e3),
+        "tof_late_ms_p99": float(np.percentile(lateness, 99) * 1e3),
+        "tof_late_ms_max": float(lateness.max() * 1e3),
+        "tof_late_trend_ms_per_min": slope_ms_per_min,
+        "step_late_ms_max": max_step_late * 1e3,
+        "rss_kib_after_warmup": float(rss_arr[0, 1]) if len(rss_arr) else 0.0,
+        "rss_kib_end": float(rss[-1][1]) if rss else 0.0,
+        "rss_trend_kib_per_min": rss_slope,
+        "cflib_log_packets_per_s": log_packets[0] / sim_t,
+        "cflib_app_packets_per_s": app_packets[0] / sim_t,
+        "cpx_mib": cpx_bytes[0] / 2**20,
+        "images": images,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    default = float(os.environ.get("MOCK_BENCH_SECONDS", "60"))
+    parser.add_argument("--seconds", type=float, default=default)
+    args = parser.parse_args(argv if argv is not None else [])
+    result = run(args.seconds)
+    for key, value in result.items():
+        print(f"mock.{key}: {value:.3f}" if isinstance(value, float) else f"mock.{key}: {value}")
+
+
+if __name__ == "__main__":
+    import sys
+
+    main(sys.argv[1:])
