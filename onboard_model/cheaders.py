@@ -459,7 +459,8 @@ def parse_c_arrays(text: str, defines: Mapping[str, int] | None = None) -> dict[
     for dimensions), storage words such as ``PI_L2``/``static``/``const``, decimal, octal and
     hex integers, decimal and hex floats with or without suffix, signs, unsized first
     dimensions, short rows (zero filled), brace elision and trailing commas. Statements that
-    are not array definitions are ignored.
+    are not array definitions are ignored. Conditional compilation (``#if``/``#ifdef``) is not
+    evaluated: every array definition in the text is read.
     """
     tokens, found_defines = _tokenize(text)
     macros = {**found_defines, **(defines or {})}
