@@ -222,12 +222,37 @@ def _wrap2pi(a):
 
 
 @njit(inline="always", **JIT)
+def _val(state):
+    # generate_random_float's value of a state (lcg.value_of, for the compiled loops).
+    return np.float32((state >> 16) & 0x7FFF) * np.float32(1.0 / 32768.0)
+
+
+@njit(inline="always", **JIT)
 def _gauss(sigma, draws, pos):
     two = np.float32(2.0)
     acc = np.float32(0.0)
     for k in range(12):
-        acc += ((two * sigma) * draws[pos + k]) - sigma
+        acc += ((two * sigma) * _val(draws[pos + k])) - sigma
     return acc * np.float32(0.5)
+
+
+@njit(inline="always", **JIT)
+def _motion_noise(sig, draws, pos):
+    # sample_gaussian for f, s and r (draws pos.., pos+12.., pos+24..). The three running
+    # sums are independent, so they are interleaved (each keeps the C's order of operations).
+    two = np.float32(2.0)
+    tf = two * sig[0]
+    ts = two * sig[1]
+    tr = two * sig[2]
+    gf = np.float32(0.0)
+    gs = np.float32(0.0)
+    gr = np.float32(0.0)
+    for k in range(12):
+        gf += (tf * _val(draws[pos + k])) - sig[0]
+        gs += (ts * _val(draws[pos + 12 + k])) - sig[1]
+        gr += (tr * _val(draws[pos + 24 + k])) - sig[2]
+    half = np.float32(0.5)
+    return gf * half, gs * half, gr * half
 
 
 # ---------------------------------------------------------------------------------------
@@ -235,14 +260,15 @@ def _gauss(sigma, draws, pos):
 
 
 class DrawStream:
-    """Pre-generated LCG draws consumed by index; regenerated (longer) when exhausted."""
+    """Pre-generated LCG states (jump-ahead, vectorised) consumed by index by the compiled
+    loops, which take each state's value; regenerated (longer) when exhausted."""
 
     def __init__(self, state: int, expected: int) -> None:
         self.start_state = int(state)
-        self.values = lcg.stream_values(self.start_state, max(int(expected), 64))
+        self.values = lcg.stream_states(self.start_state, max(int(expected), 64))
 
     def extend(self) -> None:
-        self.values = lcg.stream_values(self.start_state, 2 * self.values.size)
+        self.values = lcg.stream_states(self.start_state, 2 * self.values.size)
 
     def state_after(self, consumed: int) -> int:
         return lcg.jump(self.start_state, consumed)
@@ -362,8 +388,8 @@ def _gauss_rows(sigma, draws):
 def sample_gaussian(sigma, states) -> tuple[np.ndarray, np.ndarray]:
     """sample_gaussian(sigma) from each RNG state: returns (sample, state after 12 draws)."""
     sigma = np.ascontiguousarray(sigma, F32).reshape(-1)
-    draws, st = lcg.stream(np.asarray(states, np.uint32).reshape(-1), 12)
-    return _gauss_rows(sigma, np.ascontiguousarray(draws)), st[:, -1]
+    st = lcg.stream_states(np.asarray(states, np.uint32).reshape(-1), 12)
+    return _gauss_rows(sigma, st), st[:, -1]
 
 
 def _odom_sigma(cmd: np.ndarray) -> np.ndarray:
@@ -374,9 +400,10 @@ def _odom_sigma(cmd: np.ndarray) -> np.ndarray:
 @njit(**JIT)
 def _motion_rows(p, cmd, sig, a, b, draws, out):
     for i in range(p.shape[0]):
-        u1 = cmd[i, 0] - _gauss(sig[i, 0], draws[i], 0)
-        u2 = cmd[i, 1] - _gauss(sig[i, 1], draws[i], 12)
-        u3 = cmd[i, 2] - _gauss(sig[i, 2], draws[i], 24)
+        gf, gs, gr = _motion_noise(sig[i], draws[i], 0)
+        u1 = cmd[i, 0] - gf
+        u2 = cmd[i, 1] - gs
+        u3 = cmd[i, 2] - gr
         out[i, 0] = (p[i, 0] + u1 * a[i]) - u2 * b[i]
         out[i, 1] = (p[i, 1] + u1 * b[i]) + u2 * a[i]
         out[i, 2] = _wrap2pi(u3 + p[i, 2])
@@ -386,9 +413,9 @@ def sample_motion(p, cmd, states) -> tuple[np.ndarray, np.ndarray]:
     """sample_motion for rows of poses/commands, each from its own RNG state (36 draws)."""
     p = np.ascontiguousarray(p, F32).reshape(-1, 3)
     cmd = np.ascontiguousarray(np.broadcast_to(np.asarray(cmd, F32), p.shape))
-    draws, st = lcg.stream(np.asarray(states, np.uint32).reshape(-1), 36)
+    st = lcg.stream_states(np.asarray(states, np.uint32).reshape(-1), 36)
     out = np.empty_like(p)
-    _motion_rows(p, cmd, _odom_sigma(cmd), cosf(p[:, 2]), sinf(p[:, 2]), draws, out)
+    _motion_rows(p, cmd, _odom_sigma(cmd), cosf(p[:, 2]), sinf(p[:, 2]), st, out)
     return out, st[:, -1]
 
 
@@ -407,8 +434,8 @@ def _candidate(grid, geo, box, draws, pos):
     """One init_uniform candidate: (valid, x, y, draws used before theta)."""
     ox, oy, res, maxy, bru, brv = geo
     tlx, tly, spanx, spany = box
-    x = draws[pos] * spanx + tlx
-    y = draws[pos + 1] * spany + tly
+    x = _val(draws[pos]) * spanx + tlx
+    y = _val(draws[pos + 1]) * spany + tly
     u, v = _w2m(x, y, ox, oy, res, maxy)
     return _free(grid, u, v, bru, brv), x, y
 
@@ -426,7 +453,7 @@ def _init_uniform_loop(out, start, grid, geo, box, draws, pos):
         if ok:
             out[i, 0] = x
             out[i, 1] = y
-            out[i, 2] = ((draws[pos] * np.float32(2.0)) * pi) - pi
+            out[i, 2] = ((_val(draws[pos]) * np.float32(2.0)) * pi) - pi
             out[i, 3] = np.float32(1.0)
             pos += 1
             i += 1
@@ -455,9 +482,10 @@ def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
         if pos + 36 > draws.size:
             return i, pos, 0, reinit
         p0 = pos
-        u1 = cmd[0] - _gauss(sig[0], draws, pos)
-        u2 = cmd[1] - _gauss(sig[1], draws, pos + 12)
-        u3 = cmd[2] - _gauss(sig[2], draws, pos + 24)
+        gf, gs, gr = _motion_noise(sig, draws, pos)
+        u1 = cmd[0] - gf
+        u2 = cmd[1] - gs
+        u3 = cmd[2] - gr
         pos += 36
         x = (P[i, 0] + u1 * a[i]) - u2 * b[i]
         y = (P[i, 1] + u1 * b[i]) + u2 * a[i]
@@ -477,7 +505,7 @@ def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
             if ok:
                 P[i, 0] = cx
                 P[i, 1] = cy
-                P[i, 2] = ((draws[pos] * np.float32(2.0)) * pi) - pi
+                P[i, 2] = ((_val(draws[pos]) * np.float32(2.0)) * pi) - pi
                 P[i, 3] = np.float32(1.0)
                 pos += 1
                 reinit += 1
@@ -900,19 +928,29 @@ def _normalize_max(cur):
         cur[i, 3] = cur[i, 3] / m
 
 
+@njit(**JIT)
+def _resample(cur, nxt, u, src):
+    # u is the draw the C takes only when it resamples; the caller commits the RNG step
+    # only if this returns 1.
+    n = cur.shape[0]
+    eff = _normalise_eff(cur)
+    if eff < np.float32(100000000000.0) * np.float32(n):
+        _systematic(cur, nxt, u / np.float32(n), src)
+        return 1
+    _normalize_max(cur)
+    return 0
+
+
 def resample(current: np.ndarray, nxt: np.ndarray, state: int) -> tuple[int, int, np.ndarray]:
     """resample(current, next): normalises current's weights in place; if it resamples, writes
-    next (w = 1) with one RNG draw. Returns (swapped, state after, source index per slot)."""
+    next (w = 1) with one RNG draw. Returns (swapped, state after, source index per slot;
+    the identity when it did not resample)."""
     n = current.shape[0]
-    eff = F32(_normalise_eff(current))
-    src = np.arange(n, dtype=np.int64)
-    if eff < EFF_COEFF * F32(n):
-        u, state = lcg.draw(state)
-        r = F32(u) / F32(n)
-        _systematic(current, nxt, r, src)
-        return 1, state, src
-    _normalize_max(current)
-    return 0, state, src
+    u, drawn_state = lcg.draw(state)
+    src = np.empty(n, dtype=np.int64)
+    if _resample(current, nxt, F32(u), src):
+        return 1, drawn_state, src
+    return 0, state, np.arange(n, dtype=np.int64)
 
 
 @njit(**JIT)
