@@ -29,6 +29,7 @@ from .kernels import F32, MclConstants
 
 __all__ = [
     "Event",
+    "RowLog",
     "EVENT_KINDS",
     "PROFILES",
     "OnboardMcl",
@@ -74,7 +75,7 @@ class Event:
     prediction: tuple[float, float, float] | None
     cmd: tuple[float, float, float] | None
     aux: int
-    _particles: np.ndarray = field(repr=False, compare=False)
+    _particles: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def kind_index(self) -> int:
@@ -83,12 +84,15 @@ class Event:
     @property
     def particles(self) -> np.ndarray:
         """The (N, 4) float32 particle array right after the event (read-only copy)."""
+        if self._particles is None:
+            raise ValueError("this event carries no particle snapshot")
         view = self._particles.view()
         view.flags.writeable = False
         return view
 
     def sha256(self) -> str:
-        return particles_sha256(self._particles)
+        """FORMAT.md §5 hash of the particles after the event (computed on each call)."""
+        return particles_sha256(self.particles)
 
 
 def _f32_tuple(values) -> tuple[float, float, float]:
@@ -147,6 +151,27 @@ def offline_schedule(inputs: Mapping[str, np.ndarray]) -> list[tuple[str, int]]:
             cam += 1
             t_cam = _camera_time(dets, cam)
     return out
+
+
+@dataclass
+class RowLog:
+    """Per-row diagnostics of an offline run, as the trace's row_* arrays (FORMAT §5):
+    gate 1 if the height gate passed, trigger 1 if predict ran, masked the masked count when
+    the correct block was entered (else -1), fused the detection row fused (else -1)."""
+
+    gate: np.ndarray
+    trigger: np.ndarray
+    masked: np.ndarray
+    fused: np.ndarray
+
+    @classmethod
+    def empty(cls, rows: int) -> RowLog:
+        return cls(
+            gate=np.zeros(rows, np.int8),
+            trigger=np.zeros(rows, np.int8),
+            masked=np.full(rows, -1, np.int16),
+            fused=np.full(rows, -1, np.int32),
+        )
 
 
 class OnboardMcl:
@@ -265,7 +290,9 @@ class OnboardMcl:
     def _tof_step(self, odom: np.ndarray, height: np.float32, ranges88: np.ndarray, row: int):
         """update_tof_async / steps 3a-3b of the offline loop. odom = (x, y, yaw) float32."""
         events: list[Event] = []
+        self._row_info = [0, 0, -1]  # gate, trigger, masked (for RowLog)
         if K.MIN_HEIGHT <= height <= K.MAX_HEIGHT:
+            self._row_info[0] = 1
             if self._init_odom:
                 self._p_prev = odom.copy()
                 self._init_odom = False
@@ -273,6 +300,7 @@ class OnboardMcl:
                 d = self._p_prev - odom  # binary32, no angle wrapping (as the C)
                 dist = math.sqrt(float(d[0] * d[0] + d[1] * d[1]))  # sqrt in double
                 if dist > float(K.TRIGGER_DIST) or abs(float(d[2])) > float(K.TRIGGER_ANG):
+                    self._row_info[1] = 1
                     cmd = K.backward(self._p_prev, odom)
                     t0 = time.perf_counter_ns()
                     self._rng, _ = K.predict(self.constants, self._cur, cmd, self._rng, self._trig)
@@ -285,6 +313,7 @@ class OnboardMcl:
         if self._step == 1 and self._fusion > 2:
             line, mask = K.mergeScans(self.constants, ranges88)
             masked = int(mask.sum()) & 0xFF  # uint8_t accumulator
+            self._row_info[2] = masked
             if masked < K.MASK_TH:
                 t0 = time.perf_counter_ns()
                 K.correct(self.constants, self._cur, line, mask, self._trig)
@@ -311,10 +340,13 @@ class OnboardMcl:
         return events
 
     # ------------------------------------------------------------------ offline
-    def offline(self, inputs: Mapping[str, np.ndarray]) -> Iterator[Event]:
+    def offline(
+        self, inputs: Mapping[str, np.ndarray], rows: RowLog | None = None
+    ) -> Iterator[Event]:
         """Run test_sequential_from_file on ``inputs`` (odom, scan, detections; FORMAT §4)
         from a fresh init, yielding every event. Afterwards the filter holds the state at the
-        end of the run (offline semantics); call ``reset()`` before live use."""
+        end of the run (offline semantics); call ``reset()`` before live use. ``rows``, if
+        given (``RowLog.empty(R)``), is filled with the per-row diagnostics."""
         odom = np.asarray(inputs["odom"], F32).reshape(-1, 7)
         scan = np.asarray(inputs["scan"], F32).reshape(-1, 89)
         dets = np.asarray(inputs["detections"], F32).reshape(-1, 62)
@@ -328,7 +360,11 @@ class OnboardMcl:
         for i in range(scan.shape[0]):
             pose = np.array([odom[i, 1], odom[i, 2], odom[i, 6]], dtype=F32)
             yield from self._tof_step(pose, odom[i, 3], scan[i, 1:89], i)
+            if rows is not None:
+                rows.gate[i], rows.trigger[i], rows.masked[i] = self._row_info
             if abs(t_cam - scan[i, 0]) < F32(66.0):
+                if rows is not None:
+                    rows.fused[i] = cam
                 yield from self._fuse_step(scan[i, 1:65], dets[cam, 1:62], i, cam)
                 cam += 1
                 t_cam = _camera_time(dets, cam)

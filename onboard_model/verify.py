@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mcl import EVENT_KINDS, Event, OnboardMcl
+from .mcl import EVENT_KINDS, Event, OnboardMcl, RowLog
 
 EXIT_OK, EXIT_DIVERGED, EXIT_USAGE = 0, 1, 2
 FIELDS = ("x", "y", "theta", "w")
@@ -39,6 +39,7 @@ class Trace:
     checkpoints: np.ndarray
     seed: int
     particle_num: int
+    rows: RowLog | None = None
 
     @classmethod
     def load(cls, path: Path) -> Trace:
@@ -57,6 +58,14 @@ class Trace:
                 checkpoints=np.array(d["checkpoint_particles"], dtype="<f4"),
                 seed=int(d["seed"]),
                 particle_num=int(d["particle_num"]),
+                rows=RowLog(
+                    gate=np.array(d["row_gate"]),
+                    trigger=np.array(d["row_trigger"]),
+                    masked=np.array(d["row_masked"]),
+                    fused=np.array(d["row_fused"]),
+                )
+                if "row_gate" in d.files
+                else None,
             )
 
     def __len__(self) -> int:
@@ -130,6 +139,21 @@ def describe_particles(model: np.ndarray, golden: np.ndarray) -> list[str]:
     ]
 
 
+def describe_rows(model: RowLog, golden: RowLog) -> list[str]:
+    """The first row whose diagnostics (gate, trigger, masked, fused) differ, if any."""
+    names = ("gate", "trigger", "masked", "fused")
+    n = min(model.gate.size, golden.gate.size)
+    for i in range(n):
+        diffs = [
+            f"{name} model {int(getattr(model, name)[i])}, trace {int(getattr(golden, name)[i])}"
+            for name in names
+            if int(getattr(model, name)[i]) != int(getattr(golden, name)[i])
+        ]
+        if diffs:
+            return [f"first row whose diagnostics differ: row {i}: " + "; ".join(diffs)]
+    return ["row diagnostics (gate, trigger, masked, fused) all agree"]
+
+
 def _event_label(kind: int, row: int, det_row: int) -> str:
     name = EVENT_KINDS[kind] if 0 <= kind < len(EVENT_KINDS) else f"kind {kind}"
     det = f", detection row {det_row}" if det_row >= 0 else ""
@@ -195,7 +219,8 @@ def verify(
     last_good_checkpoint: int | None = None
     particle_report: list[str] | None = None
     bar = _Progress(total, progress)
-    for e, ev in enumerate(model.offline(inputs)):
+    row_log = RowLog.empty(inputs["odom"].shape[0])
+    for e, ev in enumerate(model.offline(inputs, row_log)):
         produced += 1
         bar.update(e)
         if e >= total:
@@ -251,6 +276,9 @@ def verify(
             print(f"  last matching checkpoint: event {last_good_checkpoint}", file=out)
         for line in particle_report or ["  no particle checkpoint at or after the divergence"]:
             print("  " + line, file=out)
+        if tr.rows is not None:
+            for line in describe_rows(row_log, tr.rows):
+                print("  " + line, file=out)
     if produced != total:
         print(f"the model produced {produced} events, the trace has {total}", file=out)
     print(f"events bit-exact: {matched}/{total}", file=out)

@@ -85,3 +85,23 @@ def test_configuration_is_validated():
         OnboardMcl(particle_num=0)
     with pytest.raises(ValueError):
         OnboardMcl(particle_num=16, profile="parallel")
+
+
+def test_row_log_matches_the_trace_rows():
+    from onboard_model.mcl import RowLog
+
+    inputs = _load("seq_b.inputs.npz")
+    trace = _load("seq_b.trace.npz")
+    model = OnboardMcl(particle_num=int(trace["particle_num"]), seed=int(trace["seed"]))
+    rows = RowLog.empty(inputs["odom"].shape[0])
+    list(model.offline(inputs, rows))
+    for name in ("gate", "trigger", "masked", "fused"):
+        np.testing.assert_array_equal(getattr(rows, name), trace[f"row_{name}"], err_msg=name)
+
+
+def test_event_without_snapshot_cannot_be_hashed():
+    from onboard_model.mcl import Event
+
+    ev = Event("init", -1, -1, 13, None, None, 0)
+    with pytest.raises(ValueError):
+        ev.sha256()

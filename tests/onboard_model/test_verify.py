@@ -74,3 +74,19 @@ def test_missing_file_is_a_usage_error(tmp_path, capsys):
     code, out = run(capsys, tmp_path / "nope.npz", GOLDEN / "seq_b.trace.npz")
     assert code == 2
     assert "no such file" in out.err
+
+
+def test_row_diagnostics_point_at_the_first_differing_row(tmp_path, capsys):
+    with np.load(GOLDEN / "seq_b.trace.npz") as d:
+        t = {k: np.array(d[k]) for k in d.files}
+    t["event_kind"][40] = 3  # claim a fuse where the model (rightly) has a resample
+    t["row_trigger"][70] ^= 1
+    path = tmp_path / "kind.trace.npz"
+    np.savez(path, **t)
+    code, out = run(capsys, GOLDEN / "seq_b.inputs.npz", path)
+    assert code == 1
+    assert "first divergence at event 40 (fuse, row 73)" in out.out
+    assert "model event is resample, row 73" in out.out
+    assert "differs in: kind" in out.out
+    assert "row 70: trigger model 0, trace 1" in out.out
+    assert "events bit-exact: 211/212" in out.out
