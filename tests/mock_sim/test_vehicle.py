@@ -298,3 +298,18 @@ def test_malformed_rpyt_close_link_zero_thrust_stops_motors():
     sim.apply(c.RpytSetpoint(0.0, 0.0, 0.0, 0))  # what cflib's close_link sends
     sim.step(0.1)
     assert not sim.vehicle.motors_on
+
+
+def test_estimated_velocity_is_smooth_and_scaled_like_the_position():
+    sim = make_sim()  # default odometry noise
+    stream(sim, c.HoverSetpoint(0.0, 0.0, 0.0, 0.7), 2.0)
+    speeds = []
+    for _ in range(40):
+        sim.apply(c.HoverSetpoint(0.0, 0.0, 0.0, 0.7))
+        sim.step(0.01)
+        e = sim.state_estimate()
+        speeds.append(math.hypot(e.vx, e.vy))
+    assert max(speeds) < 0.01  # hovering: no per-step noise in the velocity
+    stream(sim, c.VelocityWorldSetpoint(0.5, 0.0, 0.0, 0.0), 1.5)
+    e = sim.state_estimate()
+    assert e.vx == pytest.approx(0.5, abs=0.02) and abs(e.vy) < 0.02

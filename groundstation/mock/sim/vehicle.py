@@ -140,6 +140,10 @@ class Odometry:
         df = d_forward * (1.0 + cfg.forward_scale_error)
         ds = d_lateral * (1.0 + cfg.lateral_scale_error)
         dyaw = d_yaw * (1.0 + cfg.yaw_scale_error)
+        # the flow deck measures velocity: the estimate's velocity has the scale errors but
+        # not the position random walk (which would be huge noise per 1 ms step)
+        c0, s0 = math.cos(self.yaw), math.sin(self.yaw)
+        vx_clean, vy_clean = c0 * df - s0 * ds, s0 * df + c0 * ds
         if flying:
             dyaw += cfg.yaw_bias_rad_s * dt
             s = math.sqrt(dt)
@@ -164,8 +168,8 @@ class Odometry:
             self._z_err = 0.0
         z_new = max(0.0, true_z + self._z_err)
         if dt > 0:
-            self.vx = dx / dt
-            self.vy = dy / dt
+            self.vx = vx_clean / dt
+            self.vy = vy_clean / dt
             self.vz = (true_z - self._z_prev_true) / dt if flying else 0.0
         self._z_prev_true = true_z
         self.z = z_new
