@@ -15,8 +15,10 @@ points, so it cannot pull the line; the line is set by the fastest packets.
 
 The STM32 tick is the floor of the true millisecond count. A message stamped ``tick`` was sent
 somewhere in ``[tick, tick + 1)`` ms; the envelope is reached by packets sent right at a tick
-boundary, so the fitted line maps the *boundary* exactly and :meth:`ClockModel.tick_to_host_ns`
-adds half a tick (the centre of the interval) for quantised stamps.
+boundary, so the fitted line maps the *boundary* and :meth:`ClockModel.tick_to_host_ns` adds
+half a tick (the centre of the interval) for quantised stamps (or a configured phase for
+timer-driven stamps). Even the lowest samples sit a little above the true floor; the fit
+estimates that gap from how the lowest residuals grow with their rank and removes it.
 
 The fit detects device resets and clock steps (a run of samples that the current line cannot
 explain but that agree with each other, or a floor that has moved up for a sustained period)
@@ -42,8 +44,8 @@ NS_PER_US = 1_000
 class ClockFitConfig:
     """Tuning of one envelope fit. Times are nanoseconds of the respective clocks."""
 
-    window_ns: int = 60_000_000_000  # sliding window, in sender time
-    bin_ns: int = 100_000_000  # keep only the lowest sample per bin of sender time
+    window_ns: int = 120_000_000_000  # sliding window, in sender time
+    bin_ns: int = 250_000_000  # keep only the lowest sample per bin of sender time
     min_span_ns: int = 2_000_000_000  # below this span the drift is assumed zero
     max_drift_ppm: float = 1000.0  # a fitted slope beyond this is rejected as noise
     sender_quantum_ns: int = NS_PER_MS  # sender stamps are floor(true time / quantum)

@@ -314,3 +314,42 @@ def test_clock_fit_inverse_is_consistent() -> None:
     for s in (10_000 * MS, 40_000 * MS, 70_123 * MS):
         r = fit.to_receiver_ns(s)
         assert fit.to_sender_ns(r) == pytest.approx(s, abs=1.0)
+
+
+def figures(seeds: int = 8) -> list[str]:
+    """The table in docs/time.md: causal errors after the warm-up, over several seeds."""
+    rows = ["| mapping | latency law | rate | p50 (ms) | p99 (ms), mean of seeds | worst p99 |"]
+    rows.append("|---|---|---|---|---|---|")
+    for rate in (15.0, 50.0, 100.0):
+        for law in ("uniform", "exponential", "pareto"):
+            p50s, p99s = [], []
+            for seed in range(seeds):
+                link = tick_link(law=law, rate_hz=rate, seed=seed)
+                err = link.run(ClockModel())
+                after = (link.host_true - link.host_true[0]) > WARMUP_S * 1e9
+                p50, p99 = percentiles_ms(err[after])
+                p50s.append(p50)
+                p99s.append(p99)
+            rows.append(
+                f"| tick → host | {law} | {rate:.0f} Hz | {np.mean(p50s):.3f} "
+                f"| {np.mean(p99s):.3f} | {np.max(p99s):.3f} |"
+            )
+    for law in ("uniform", "exponential", "pareto"):
+        p50s, p99s = [], []
+        for seed in range(seeds):
+            link = gap9_link(law=law, seed=seed)
+            err = run_gap9(link, ClockModel())
+            after = (link.event_true_ms - link.event_true_ms[0]) > WARMUP_S * 1000
+            p50, p99 = percentiles_ms(err[after])
+            p50s.append(p50)
+            p99s.append(p99)
+        rows.append(
+            f"| GAP9 → tick | {law} | 50 Hz | {np.mean(p50s):.3f} "
+            f"| {np.mean(p99s):.3f} | {np.max(p99s):.3f} |"
+        )
+    return rows
+
+
+if __name__ == "__main__":
+    # .venv/bin/python -m tests.clock.test_clock   (prints the docs/time.md table)
+    print("\n".join(figures()))
