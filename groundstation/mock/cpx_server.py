@@ -230,6 +230,10 @@ class CpxServer:
                 log.info("cpx.drop fault: closing the client")
                 return
             stalled = self.faults.is_stalled(now)
+            late = self.faults.flush(Direction.DOWN, now)  # reordered packets, now due
+            if late:
+                with self._lock:
+                    self._queue.append(b"".join(len(b).to_bytes(2, "little") + b for b in late))
             if not pending and not stalled:
                 with self._lock:
                     if self._queue:

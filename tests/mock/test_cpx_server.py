@@ -17,7 +17,9 @@ from tests.mock.conftest import wait_for
 class StreamClient:
     """A plain TCP client that decodes CPX frames and streamer buffers as they arrive."""
 
-    def __init__(self, address: tuple[str, int]) -> None:
+    def __init__(self, address: tuple[str, int], strict: bool = True) -> None:
+        self.strict = strict
+        self.errors: list[Exception] = []
         self.sock = socket.create_connection(address, timeout=2.0)
         self.sock.settimeout(0.05)
         self.decoder = CpxStreamDecoder()
@@ -44,7 +46,10 @@ class StreamClient:
                 self.packets.append(item)
                 if item.function == CpxFunction.STREAMER:
                     for buf in self.reassembler.push(item):
-                        assert isinstance(buf, streamer.StreamerBuffer), buf
+                        if not isinstance(buf, streamer.StreamerBuffer):
+                            assert not self.strict, buf
+                            self.errors.append(buf)
+                            continue
                         self.messages.append(streamer.decode_buffer(buf))
 
     def close(self) -> None:
@@ -169,3 +174,20 @@ def test_loss_duplication_and_corruption_per_packet(server):
         )
     finally:
         client.close()
+
+
+def test_reordering_delivers_every_packet_in_another_order(server):
+    client = StreamClient(server.address, strict=False)
+    try:
+        assert server.wait_for_client(2.0)
+        packets = streamer.encode_message(_image(5))  # 7 CPX packets
+        server.faults.set_rate("reorder", 0.5)
+        server.send_packets(packets)
+        client.pump(0.4)  # held packets are released within 50 ms
+        server.faults.set_rate("reorder", 0.0)
+    finally:
+        client.close()
+    assert server.faults.counters.reordered >= 1
+    assert sorted(p.data for p in client.packets) == sorted(p.data for p in packets)
+    assert [p.data for p in client.packets] != [p.data for p in packets]
+    assert client.errors  # out of order, the buffer cannot be rebuilt: the decoder says so

@@ -14,7 +14,7 @@ from cflib.crazyflie.log import LogConfig
 from groundstation.mock.drone import MockDrone
 from groundstation.mock.sim.tof import TofConfig
 from protocol.appchannel import Reassembler
-from protocol.spi import TimestampFrame, TofMeasurementFrame, decode_frame
+from protocol.spi import ResultsFrame, TimestampFrame, TofMeasurementFrame, decode_frame
 from tests.mock.conftest import close_cflib, fast_options, open_cflib, wait_for
 
 STATE_VARS = tuple(
@@ -236,6 +236,8 @@ def test_app_channel_carries_tof_frames_at_15hz_matching_the_true_pose():
         finally:
             close_cflib(scf)
         tof = [(t, f) for t, f in frames if isinstance(f, TofMeasurementFrame)]
+        results = [f for _, f in frames if isinstance(f, ResultsFrame)]
+        assert 8 <= len(results) <= 13  # the GAP9's RESULTS at 5 Hz, forwarded too
         stamps = [f for _, f in frames if isinstance(f, TimestampFrame)]
         assert reassembler.stats.expired == 0
         assert 1 <= len(stamps) <= 3  # TIMESTAMP forwarded at most once a second
@@ -276,5 +278,37 @@ def test_malformed_setpoint_reboots_the_mock_and_the_link_continues(drone):
         assert len(state.samples) <= n + 1  # log blocks are gone with the reboot (one in flight)
         assert drone.sim.stm32_tick_ms() < tick_before  # the STM32 tick restarted at 0
         assert cf.param.get_value("deck.bcAI") == "1"  # the link still works
+    finally:
+        close_cflib(scf)
+
+
+def test_hil_frames_sent_up_replace_the_stm32_frames_at_the_gap9(drone):
+    from protocol.appchannel import Fragmenter
+    from protocol.spi import Odometry
+
+    scf = open_cflib(drone.crtp_uri)
+    try:
+        fragmenter = Fragmenter()
+        gap9 = drone.sim.gap9
+        own_before = gap9.tof_frames
+        sent = 0
+        for k in range(10):
+            for frame in (
+                TimestampFrame(7_000_000 + 10 * k).encode(),
+                TofMeasurementFrame(
+                    7_000_000 + 10 * k, Odometry(0, 0, 0.3, 0, 0, 0), (1500,) * 88
+                ).encode(),
+            ):
+                for fragment in fragmenter.fragment(frame):
+                    scf.cf.appchannel.send_packet(fragment)
+                sent += 1
+            time.sleep(0.03)
+        assert wait_for(lambda: drone.schedule.injected_frames == sent, timeout=5)
+        # while injected frames keep coming the GAP9 ignores the STM32's own TIMESTAMPs
+        assert gap9.sync_tick_ms == 7_000_090
+        tof_during = gap9.tof_frames - own_before
+        assert 10 <= tof_during <= 12  # the 10 injected, at most a stray own frame before
+        time.sleep(0.8)  # no injection for > 0.5 s: back to the STM32's own frames
+        assert gap9.sync_tick_ms < 100_000 and gap9.tof_frames > own_before + tof_during
     finally:
         close_cflib(scf)
