@@ -44,12 +44,17 @@ class Processor(Protocol):
 
 
 class CoreLoop:
-    def __init__(self, sinks: Iterable[Sink] = (), decoder: SessionDecoder | None = None,
-                 maxsize: int = 100_000, processors: Iterable[Processor] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        sinks: Iterable[Sink] = (),
+        decoder: SessionDecoder | None = None,
+        maxsize: int = 100_000,
+        processors: Iterable[Processor] = (),
+    ) -> None:
         self.decoder = decoder or SessionDecoder()
         self.sinks: list[Sink] = list(sinks)
         self.processors: list[Processor] = list(processors)
-        self._queue: queue.Queue[RawPacket | None] = queue.Queue(maxsize)
+        self._queue: queue.Queue[RawPacket | Decoded | None] = queue.Queue(maxsize)
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.packets: Counter[str] = Counter()  # "crtp/rx" -> count
@@ -68,6 +73,15 @@ class CoreLoop:
             with self._lock:
                 self.queue_drops[f"{pkt.link}/{pkt.direction}"] += 1
 
+    def post(self, msg: Decoded) -> None:
+        """Queues a message made outside the loop (status, ground detections) so that sinks
+        see it in order with the decoded stream. Never blocks; dropped and counted if full."""
+        try:
+            self._queue.put_nowait(msg)
+        except queue.Full:
+            with self._lock:
+                self.queue_drops["posted"] += 1
+
     def add_sink(self, sink: Sink) -> None:
         self.sinks.append(sink)
 
@@ -84,6 +98,13 @@ class CoreLoop:
                 self._failure(item)
                 continue
             self._deliver(item, 0, out)
+        return out
+
+    def deliver(self, msg: Decoded) -> list[Decoded]:
+        """Hands a message made outside the decoder to processors and sinks (same thread as
+        :meth:`process`); returns it and what the processors derived from it."""
+        out: list[Decoded] = []
+        self._deliver(msg, 0, out)
         return out
 
     def _deliver(self, item: Decoded, first_processor: int, out: list[Decoded]) -> None:
@@ -129,10 +150,13 @@ class CoreLoop:
 
     def _run(self) -> None:
         while True:
-            pkt = self._queue.get()
-            if pkt is None:
+            item = self._queue.get()
+            if item is None:
                 return
-            self.process(pkt)
+            if isinstance(item, Decoded):
+                self.deliver(item)
+            else:
+                self.process(item)
 
     def stop(self, timeout: float = 10.0) -> None:
         """Drains what is queued, stops the thread and closes the sinks."""
