@@ -671,6 +671,19 @@ def correct(k: MclConstants, particles: np.ndarray, line_scan, mask, trig=None) 
 
 
 @njit(inline="always", **JIT)
+def _trunc_int(x):
+    # C (int) of a float: truncation toward zero. Out of int range or NaN is UB in C; the
+    # model saturates (NaN -> 0) so that garbage boxes cannot make it loop for ages.
+    if x != x:
+        return 0
+    if x >= np.float32(2147483647.0):
+        return 2147483647
+    if x <= np.float32(-2147483648.0):
+        return -2147483648
+    return int(x)
+
+
+@njit(inline="always", **JIT)
 def _average_range(box, grid_pts):
     ranges = np.empty(64, dtype=np.float32)
     for i in range(64):
@@ -679,28 +692,30 @@ def _average_range(box, grid_pts):
         ranges[i] = np.float32(math.sqrt(np.float64(px * px + py * py)))
     off = np.float32(20.0)
     blk = np.float32(27.0)
-    min_u = int((box[0] - off) / blk)
-    min_v = int(box[1] / blk)
-    max_u = int((box[2] - off) / blk)
-    max_v = int(box[3] / blk)
-    min_u = max(min_u, 0)
-    min_v = max(min_v, 0)
-    max_u = max(max_u, 0)
-    max_v = max(max_v, 0)
+    min_u = max(_trunc_int((box[0] - off) / blk), 0)
+    min_v = max(_trunc_int(box[1] / blk), 0)
+    max_u = max(_trunc_int((box[2] - off) / blk), 0)
+    max_v = max(_trunc_int(box[3] / blk), 0)
     beam_num = (max_u - min_u + 1) * (max_v - min_v + 1)
     avg = np.float32(-1.0)
     if beam_num > 1:
         avg = np.float32(0.0)
-        for u in range(min_u, max_u + 1):
-            for v in range(min_v, max_v + 1):
+        # The C visits u in [min_u, max_u] (outer) and v in [min_v, max_v] (inner) and drops
+        # a beam (beamNum--) when d <= 0.0001. A cell index v*8+u >= 64 reads past the 64
+        # local ranges (UB, FORMAT §9): the model counts it as a dropped beam. Cells with
+        # u > 63 or v > 7 are all such, so the loops stop there and they are counted at once.
+        visited = max(max_u - min_u + 1, 0) * max(max_v - min_v + 1, 0)
+        accepted = 0
+        for u in range(min_u, min(max_u, 63) + 1):
+            for v in range(min_v, min(max_v, 7) + 1):
                 idx = v * 8 + u
-                # Past the 64 local ranges the C reads beyond its array (UB, FORMAT §9):
-                # the model treats such a beam as no return.
-                d = ranges[idx] if idx < 64 else np.float32(0.0)
-                if d <= np.float32(0.0001):
-                    beam_num -= 1
-                else:
+                if idx >= 64:
+                    continue
+                d = ranges[idx]
+                if not (d <= np.float32(0.0001)):
                     avg += d
+                    accepted += 1
+        beam_num -= visited - accepted
         if beam_num > 0:
             avg = avg / np.float32(beam_num)
         else:

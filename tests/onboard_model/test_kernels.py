@@ -257,3 +257,28 @@ def test_resample_without_resampling_normalises_by_max():
     swapped, after, _ = K.resample(cur, nxt, 99)
     assert swapped == 0 and after == 99
     assert np.isnan(cur[:, 3]).all()
+
+
+def test_compute_average_range_edge_cases():
+    grid = np.zeros((64, 3), np.float32)
+    grid[:, 0] = np.arange(1, 65, dtype=np.float32)  # range of cell i is i + 1
+    boxes = np.array(
+        [
+            [0, 0, 10, 10],  # a single LUT cell -> -1
+            [20, 0, 47, 0],  # columns 0..1 of row 0 -> (1 + 2) / 2
+            [236, 0, 250, 27],  # max_u = 8: column 8 of row v is column 0 of row v+1
+            [209, 189, 250, 200],  # u 7..8 at v = 7: ranges[63], then ranges[64] (UB) dropped
+            [300, 60, 20, 5],  # inverted box: (-8) * (-1) cells, none visited -> 0 / 8
+            [np.nan, 0, 1e30, 30],  # garbage: saturated, finishes
+        ],
+        np.float32,
+    )
+    out = K.compute_average_range(boxes, grid)
+    assert out[0] == -1
+    assert out[1] == np.float32(1.5)
+    # u 8, v 0..1 -> cells 8, 16 (ranges 9 and 17) plus u = 8..8 only: (9 + 17) / 2
+    assert out[2] == np.float32((np.float32(9) + np.float32(17)) / np.float32(2))
+    # two beams visited, the one past the array is dropped: 64 / 1
+    assert out[3] == np.float32(64)
+    assert out[4] == 0
+    assert np.isfinite(out[5])
