@@ -103,9 +103,15 @@ def test_lab_map_objects_are_connected_components():
     cam = Camera(lab)
     classes = {o.class_id for o in cam.objects}
     assert classes == {l for l in range(13) if lab.class_mask(l).any()}
-    assert sum(o.xs.size for o in cam.objects) == sum(
-        int(lab.class_mask(l).sum()) for l in range(13)
-    )
+    for o in cam.objects:  # outline cells of one class, each on a cell of that class
+        u, v = lab.world_to_cell(o.xs, o.ys)
+        assert np.all(lab.grid[v, u] & (1 << (o.class_id + 1)))
+    # one object per 8-connected component; only its outline is kept
+    table = lab.class_mask(4)
+    n_components, _ = cv2.connectedComponents(table.astype(np.uint8), connectivity=8)
+    tables = [o for o in cam.objects if o.class_id == 4]
+    assert len(tables) == n_components - 1
+    assert sum(o.xs.size for o in tables) < table.sum()
 
 
 def test_render_and_encodings():

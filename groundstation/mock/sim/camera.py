@@ -78,7 +78,7 @@ class CameraConfig:
 @dataclass(frozen=True, eq=False)
 class SemanticObject:
     class_id: int
-    xs: np.ndarray  # world x of the component's cell centres
+    xs: np.ndarray  # world x of the centres of the component's outline cells
     ys: np.ndarray
 
 
@@ -95,15 +95,20 @@ class VisibleObject:
 
 
 def find_objects(semantic_map: SemanticMap) -> list[SemanticObject]:
-    """Connected components of every class bit of the map."""
+    """Connected components of every class bit of the map, as their outline cells."""
     objects = []
     for l in range(len(semantic_map.class_names)):
         mask = semantic_map.class_mask(l).astype(np.uint8)
         if not mask.any():
             continue
         n, labels = cv2.connectedComponents(mask, connectivity=8)
+        # only the outline can bound a box or be seen first; the inside is skipped for speed
+        inner = cv2.erode(
+            mask, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        outline = labels * (inner == 0)
         for k in range(1, n):
-            vs, us = np.nonzero(labels == k)
+            vs, us = np.nonzero(outline == k)
             xs, ys = semantic_map.cell_to_world(us, vs)
             objects.append(SemanticObject(l, np.asarray(xs), np.asarray(ys)))
     return objects
