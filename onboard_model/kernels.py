@@ -463,6 +463,8 @@ def _init_uniform_loop(out, start, grid, geo, box, draws, pos):
 def init_uniform(k: MclConstants, n: int, state: int) -> tuple[np.ndarray, int]:
     """init_uniform(particles, n) from RNG ``state``: returns ((n, 4) float32, state after)."""
     out = np.empty((n, 4), dtype=F32)
+    if n and not (k.grid & 1).any():
+        raise ValueError("the map has no free cell: init_uniform would never terminate")
     free_share = max(float(np.mean(k.grid & 1)), 0.05)
     stream = DrawStream(state, int(n * (2 / free_share + 1) * 1.2) + 64)
     i, pos = 0, 0

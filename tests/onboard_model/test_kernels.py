@@ -282,3 +282,33 @@ def test_compute_average_range_edge_cases():
     assert out[3] == np.float32(64)
     assert out[4] == 0
     assert np.isfinite(out[5])
+
+
+class _TinyStream(K.DrawStream):
+    """A draw stream that starts far too short, to exercise the resume-after-extend path."""
+
+    def __init__(self, state, expected):
+        super().__init__(state, 1)
+
+
+def test_predict_and_init_resume_exactly_when_the_stream_runs_out(k, loops, u, monkeypatch):
+    monkeypatch.setattr(K, "DrawStream", _TinyStream)
+    for i in range(0, len(loops["predict_N100_cmd"]), 10):
+        p = loops["predict_N100_in"][i].copy()
+        after, _ = K.predict(
+            k, p, loops["predict_N100_cmd"][i], int(loops["predict_N100_rng_before"][i])
+        )
+        same_bits(p[None], loops["predict_N100_out"][i][None], f"predict case {i}")
+        assert after == int(loops["predict_N100_rng_after"][i])
+    for i in range(0, 2000, 100):
+        p, after = K.init_uniform(k, 1, int(u["init_uniform1_rng_before"][i]))
+        same_bits(p, u["init_uniform1_out"][i][None], f"init case {i}")
+        assert after == int(u["init_uniform1_rng_after"][i])
+
+
+def test_init_uniform_refuses_a_map_without_free_space(k):
+    import dataclasses
+
+    blocked = dataclasses.replace(k, grid=np.zeros_like(k.grid))
+    with pytest.raises(ValueError):
+        K.init_uniform(blocked, 4, 13)
