@@ -12,8 +12,10 @@ Division of labour, one implementation per kernel:
   per-particle exponent);
 * arithmetic that is inherently sequential (the firmware's running float32 sums, the
   rejection loop of ``init_uniform`` inside ``predict``, resample's while loop, the ray march
-  of ``trace_detection``) runs in numba-compiled loops over all particles (``cache=True``,
-  ``error_model="numpy"`` so that a float division by zero gives inf/NaN as in C);
+  of ``trace_detection``) and the per-particle beam lookups of ``correct`` and ``fuse`` run
+  in numba-compiled loops over all particles (``cache=True``, ``error_model="numpy"`` so
+  that a float division by zero gives inf/NaN as in C); the small per-element kernels
+  (scan geometry, transforms) are plain numpy binary32 expressions;
 * random numbers come from :mod:`onboard_model.lcg`: a stream of draws is generated
   vectorised with jump-ahead and the loops consume it by index, so the RNG sequence is exactly
   the firmware's whatever the number of rejections.
@@ -238,21 +240,12 @@ def _gauss(sigma, draws, pos):
 
 @njit(inline="always", **JIT)
 def _motion_noise(sig, draws, pos):
-    # sample_gaussian for f, s and r (draws pos.., pos+12.., pos+24..). The three running
-    # sums are independent, so they are interleaved (each keeps the C's order of operations).
-    two = np.float32(2.0)
-    tf = two * sig[0]
-    ts = two * sig[1]
-    tr = two * sig[2]
-    gf = np.float32(0.0)
-    gs = np.float32(0.0)
-    gr = np.float32(0.0)
-    for k in range(12):
-        gf += (tf * _val(draws[pos + k])) - sig[0]
-        gs += (ts * _val(draws[pos + 12 + k])) - sig[1]
-        gr += (tr * _val(draws[pos + 24 + k])) - sig[2]
-    half = np.float32(0.5)
-    return gf * half, gs * half, gr * half
+    # sample_gaussian for f, s and r, in that order (12 draws each)
+    return (
+        _gauss(sig[0], draws, pos),
+        _gauss(sig[1], draws, pos + 12),
+        _gauss(sig[2], draws, pos + 24),
+    )
 
 
 # ---------------------------------------------------------------------------------------
