@@ -21,6 +21,7 @@ from groundstation.mock.sim import (
     TofConfig,
     TofEvent,
     TofModel,
+    pack_boxes,
     unpack_boxes,
 )
 from groundstation.mock.sim import commands as c
@@ -147,17 +148,27 @@ class _RecordingMcl:
         return (float(len(self.calls)), 2.0, 0.5)
 
 
+def _rows_from_boxes(boxes, profile):
+    rows = unpack_boxes(boxes)
+    rows[:, 0] += 100 if profile == "deployed" else 0  # tags the profile it was given
+    return rows
+
+
 @pytest.fixture
 def recording_mcl(monkeypatch):
     fake = types.ModuleType("onboard_model.mcl")
     fake.OnboardMcl = _RecordingMcl
+    fake.detection_rows_from_results = _rows_from_boxes
     _RecordingMcl.instances = []
     monkeypatch.setitem(sys.modules, "onboard_model.mcl", fake)
     return _RecordingMcl
 
 
 def test_gap9_fuses_each_tof_frame_then_camera_results_in_arrival_order(recording_mcl):
-    cfg = quick(gap9=Gap9Config(mcl=True, particle_num=1024, seed=7, profile="deployed"))
+    cfg = quick(
+        gap9=Gap9Config(mcl=True, particle_num=1024, seed=7, profile="deployed"),
+        start=(-1.0, 0.2, math.pi),  # facing down the corridor: doors in view
+    )
     sim = Simulation(config=cfg)
     events = fly(sim, 4.0)
     (mcl,) = recording_mcl.instances
@@ -180,6 +191,7 @@ def test_gap9_fuses_each_tof_frame_then_camera_results_in_arrival_order(recordin
         np.testing.assert_array_equal(call[2], e.estimate)
         np.testing.assert_array_equal(call[3], e.ranges_mm)
     det_calls = [call for call in mcl.calls if call[0] == "det"]
+    assert sum(len(call[2]) for call in det_calls) > 10
     for call, r in zip(det_calls, results, strict=True):
         cam = cams[r.frame_id]
         # exposure time on the STM32 tick scale, via the newest TIMESTAMP before exposure
@@ -187,7 +199,10 @@ def test_gap9_fuses_each_tof_frame_then_camera_results_in_arrival_order(recordin
         assert (cam.sync_tick_ms, cam.sync_t_gap9_us) == (sync.tick_ms, sync.t_gap9_us)
         assert call[1] == sync.tick_ms + (cam.t_gap9_us - sync.t_gap9_us) // 1000
         assert abs(call[1] - sim.clocks.stm32.tick_ms(cam.t_stamp)) <= 1
-        np.testing.assert_array_equal(call[2], cam.detections)
+        # fused: the RESULTS boxes (first 5) through the postprocess of the profile
+        n = min(5, len(cam.detections))
+        np.testing.assert_array_equal(call[2], _rows_from_boxes(r.boxes[:n], "deployed"))
+        np.testing.assert_array_equal(r.boxes, pack_boxes(cam.detections))
         assert r.pose.dtype == np.float32
     # the pose in a RESULTS frame is the prediction right after fusing that image
     n_before = [i for i, call in enumerate(mcl.calls) if call[0] == "det"]
@@ -271,3 +286,28 @@ def test_state_estimate_supervisor_and_battery():
     assert e.z == pytest.approx(0.9, abs=0.05)
     assert sim.vbat < 4.0  # sag under load
     assert sim.supervisor_info & (1 << 4)
+
+
+def test_a_ground_side_model_reproduces_the_gap9_from_the_frames():
+    """The fusion-order contract: replaying the TOF frames and the RESULTS boxes into a fresh
+    OnboardMcl in (t_stamp, ToF first) order gives the GAP9's poses bit for bit."""
+    mcl_mod = pytest.importorskip("onboard_model.mcl")
+    gap9 = Gap9Config(mcl=True, particle_num=256, seed=11)
+    sim = Simulation(config=quick(pattern="tour", gap9=gap9))
+    events = sim.advance_to(12.0)
+    ground = mcl_mod.OnboardMcl(map=sim.map, particle_num=256, seed=11)
+    cams = {e.frame_id: e for e in events if isinstance(e, CameraEvent)}
+    feed = [e for e in events if isinstance(e, TofEvent | ResultsEvent)]
+    feed.sort(key=lambda e: (e.t_stamp, 0 if isinstance(e, TofEvent) else 1))
+    n_results = 0
+    for e in feed:
+        if isinstance(e, TofEvent):
+            ground.on_tof(e.tick_ms, e.estimate, e.ranges_mm)
+            continue
+        cam = cams[e.frame_id]
+        n = int(np.count_nonzero(e.boxes[:, 4]))
+        rows = mcl_mod.detection_rows_from_results(e.boxes[:n], "intended")
+        ground.on_detections(cam.sync_tick_ms + (cam.t_gap9_us - cam.sync_t_gap9_us) // 1000, rows)
+        assert np.array_equal(np.asarray(ground.prediction, np.float32), e.pose)
+        n_results += 1
+    assert n_results > 50

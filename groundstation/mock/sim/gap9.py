@@ -16,6 +16,11 @@ Order of fusion (a contract the ground-side model follows to reproduce the GAP9)
    ``on_detections(t_ms, rows)`` where ``t_ms`` is the exposure time on the STM32 tick
    scale, ``sync_tick + (t_exp - sync_t_gap9_us) / 1000`` rounded down, from the newest
    TIMESTAMP frame received before the exposure ended (``t_ms = 0`` before the first).
+   ``rows`` are what the RESULTS frame's boxes decode to: the detections (highest confidence
+   first) quantised to the network's int8 boxes, the first 5, turned into fuse slots by
+   ``onboard_model.mcl.detection_rows_from_results(boxes, profile)`` (the firmware's
+   postprocess; its ``deployed`` profile keeps the published (x - w/2, y - w/2, w, h) slots).
+   So a ground-side model fed the RESULTS boxes fuses exactly the same rows.
 3. The RESULTS frame of image k carries the boxes of image k and the pose after step 2. The
    STM32 receives it inside the next TOF_MEASUREMENT exchange.
 
@@ -52,6 +57,9 @@ class Gap9Config:
     perturbed: bool = False  # run the MCL with perturb_seed instead of seed
     perturb_seed: int | None = None  # default: seed + 1
     perturb_odometry_m: float = 0.0  # added to x and y of the odometry the MCL sees
+    # True: fuse what the RESULTS boxes decode to (int8 network boxes, first 5), as the GAP9
+    # does from its network output, so the ground can reproduce it; False: the float boxes
+    quantize_detections: bool = True
 
     @property
     def effective_seed(self) -> int:
@@ -115,12 +123,18 @@ class Gap9:
         self.mcl_events = 0
         self._pose = np.zeros(3, dtype=np.float32)
         self._mcl = None
+        self._rows_from_results = None
         if self.config.mcl:
             try:
                 from onboard_model.mcl import OnboardMcl
             except ImportError:
                 log.warning("onboard_model.mcl not importable: the GAP9 runs without MCL")
             else:
+                try:
+                    from onboard_model.mcl import detection_rows_from_results
+                except ImportError:  # an older model: decode the boxes as corners
+                    detection_rows_from_results = None
+                self._rows_from_results = detection_rows_from_results
                 self._mcl = OnboardMcl(
                     map=semantic_map,
                     particle_num=self.config.particle_num,
@@ -165,12 +179,23 @@ class Gap9:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Fuse one image's detections; returns (boxes int8 (5, 6), pose float32 (3,))."""
         self.camera_results += 1
-        rows = np.asarray(detections, dtype=np.float32).reshape(-1, 6)
+        dets = np.asarray(detections, dtype=np.float32).reshape(-1, 6)
         if self._mcl is not None:
+            rows = self.fuse_rows(dets)
             events = self._mcl.on_detections(int(t_exposure_tick_ms), rows)
             self.mcl_events += len(events or ())
             self._pose = self._prediction()
-        return pack_boxes(rows), self.pose
+        return pack_boxes(dets), self.pose
+
+    def fuse_rows(self, detections: np.ndarray) -> np.ndarray:
+        """The slots the MCL fuses for these detections (see the module docstring)."""
+        dets = np.asarray(detections, dtype=np.float32).reshape(-1, 6)
+        if not self.config.quantize_detections:
+            return dets
+        boxes = pack_boxes(dets)[: min(len(dets), MAX_BOXES)]
+        if self._rows_from_results is not None:
+            return np.asarray(self._rows_from_results(boxes, self.config.profile), np.float32)
+        return unpack_boxes(boxes)
 
     def _prediction(self) -> np.ndarray:
         pred = self._mcl.prediction
