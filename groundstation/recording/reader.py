@@ -80,7 +80,7 @@ def _open(path: str | os.PathLike) -> io.BufferedReader:
         raise RecordingError(str(exc)) from exc
 
 
-def _decompress(chunk: Chunk | None, compression: str, data: bytes, size: int) -> bytes:
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression == "zstd":
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     if compression == "":
@@ -204,7 +204,7 @@ def iter_raw_packets(
 def _read_chunk(f: io.BufferedReader, index: ChunkIndex) -> bytes:
     f.seek(index.chunk_start_offset + 9)
     chunk = Chunk.read(ReadDataStream(f))
-    data = _decompress(chunk, chunk.compression, chunk.data, chunk.uncompressed_size)
+    data = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size)
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise RecordingError(f"chunk at offset {index.chunk_start_offset}: CRC mismatch")
     return data

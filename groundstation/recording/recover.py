@@ -18,6 +18,7 @@ import zlib
 from dataclasses import dataclass, field
 
 import zstandard
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -173,57 +174,73 @@ def scan(path: str | os.PathLike, out: io.BufferedWriter | None = None) -> ScanR
                     result.tail_kind = "partial record header"
                 break
             opcode, length = _RECORD_HEADER.unpack(head)
-            body = f.read(length)
+            # A length beyond the end of the file (cut, or damaged) is never read whole.
+            body = f.read(min(length, result.source_size - f.tell()))
             if len(body) < length:
-                name = Opcode(opcode).name if opcode in Opcode._value2member_map_ else hex(opcode)
-                result.tail_kind = f"incomplete {name} record, {len(body)} of {length} bytes"
+                result.tail_kind = (
+                    f"incomplete {_opcode_name(opcode)} record, {len(body)} of {length} bytes"
+                )
                 if opcode == Opcode.CHUNK:
                     _partial_chunk(body, result)
                 break
             offset += 9 + length
             stream = ReadDataStream(io.BytesIO(body))
-            if opcode == Opcode.HEADER:
-                h = Header.read(stream)
-                result.profile, result.library = h.profile, h.library
-                if out is not None and sink is None:
-                    library = f"{h.library}; recovered by cf-groundstation/{__version__}"
-                    sink = _Sink(out, h.profile, library)
-            elif opcode == Opcode.SCHEMA:
-                s = Schema.read(stream)
-                result.schemas[s.id] = s
-                if sink:
-                    sink.schema(s)
-            elif opcode == Opcode.CHANNEL:
-                c = Channel.read(stream)
-                result.channels[c.id] = c
-                if sink:
-                    sink.channel(c, result.schemas)
-            elif opcode == Opcode.MESSAGE:
-                _take_message(Message.read(stream, length), result, sink)
-            elif opcode == Opcode.CHUNK:
-                _take_chunk(Chunk.read(stream), result, sink)
-            elif opcode == Opcode.METADATA:
-                m = Metadata.read(stream)
-                result.metadata.append((m.name, dict(m.metadata)))
-                if sink:
-                    sink.writer.add_metadata(m.name, dict(m.metadata))
-            elif opcode == Opcode.ATTACHMENT:
-                a = Attachment.read(stream)
-                result.attachments += 1
-                if sink:
-                    sink.writer.add_attachment(
-                        a.create_time, a.log_time, a.name, a.media_type, a.data
-                    )
-            elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
-                result.complete = True
-                result.valid_bytes = offset
+            if out is not None and sink is None and opcode != Opcode.HEADER:
+                sink = _Sink(out, "", f"recovered by cf-groundstation/{__version__}")
+            try:
+                if opcode == Opcode.HEADER:
+                    h = Header.read(stream)
+                    result.profile, result.library = h.profile, h.library
+                    if out is not None and sink is None:
+                        library = f"{h.library}; recovered by cf-groundstation/{__version__}"
+                        sink = _Sink(out, h.profile, library)
+                elif opcode == Opcode.SCHEMA:
+                    s = Schema.read(stream)
+                    result.schemas[s.id] = s
+                    if sink:
+                        sink.schema(s)
+                elif opcode == Opcode.CHANNEL:
+                    c = Channel.read(stream)
+                    result.channels[c.id] = c
+                    if sink:
+                        sink.channel(c, result.schemas)
+                elif opcode == Opcode.MESSAGE:
+                    _take_message(Message.read(stream, length), result, sink)
+                elif opcode == Opcode.CHUNK:
+                    _take_chunk(Chunk.read(stream), result, sink)
+                elif opcode == Opcode.METADATA:
+                    m = Metadata.read(stream)
+                    result.metadata.append((m.name, dict(m.metadata)))
+                    if sink:
+                        sink.writer.add_metadata(m.name, dict(m.metadata))
+                elif opcode == Opcode.ATTACHMENT:
+                    a = Attachment.read(stream)
+                    result.attachments += 1
+                    if sink:
+                        sink.writer.add_attachment(
+                            a.create_time, a.log_time, a.name, a.media_type, a.data
+                        )
+                elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                    result.complete = True
+                    result.valid_bytes = offset
+                    break
+            except (McapError, struct.error, UnicodeDecodeError, ValueError, MemoryError) as exc:
+                if opcode == Opcode.CHUNK:
+                    # Its framing held (the next record starts where it said): skip it.
+                    result.chunks_bad += 1
+                    result.valid_bytes = offset
+                    continue
+                # Any other record that does not parse: the file is damaged here, not just
+                # cut. Everything before it is kept; nothing after it can be trusted.
+                result.tail_kind = f"corrupt {_opcode_name(opcode)} record ({exc})"
+                offset -= 9 + length
                 break
             # Message indexes, chunk indexes, statistics...: rebuilt by the writer.
             result.valid_bytes = offset
     if not result.complete:
         result.tail_bytes = result.source_size - result.valid_bytes
     if out is not None:
-        if sink is None:
+        if sink is None:  # not even a first record
             sink = _Sink(out, result.profile, f"recovered by cf-groundstation/{__version__}")
         sink.writer.add_metadata(
             "cf-groundstation.recovered",
@@ -237,6 +254,13 @@ def scan(path: str | os.PathLike, out: io.BufferedWriter | None = None) -> ScanR
         )
         sink.writer.finish()
     return result
+
+
+def _opcode_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f"unknown (0x{opcode:02x})"
 
 
 def _take_chunk(chunk: Chunk, result: ScanResult, sink: _Sink | None) -> None:

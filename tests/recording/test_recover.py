@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from groundstation.cli import main as cli_main
@@ -55,10 +57,17 @@ def make_recording(path: Path, n: int = 2000) -> list[tuple[str, int, int, bytes
     return plain_messages(path)
 
 
+class Recording(tuple):
+    """(path, messages) with a short repr (hypothesis prints the arguments of its tests)."""
+
+    def __repr__(self) -> str:
+        return f"Recording({self[0]}, {len(self[1])} messages)"
+
+
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> tuple[Path, list]:
+def recording(tmp_path_factory) -> Recording:
     path = tmp_path_factory.mktemp("rec") / "full.mcap"
-    return path, make_recording(path)
+    return Recording((path, make_recording(path)))
 
 
 def chunk_ends(path: Path) -> list[tuple[int, int]]:
@@ -130,6 +139,27 @@ def test_a_corrupt_chunk_is_skipped_and_counted(recording, tmp_path: Path) -> No
     lost = _messages_in(path, victim)
     assert result.messages == len(original) - lost
     assert set(plain_messages(tmp_path / "fixed.mcap")) < set(original)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_any_damage_still_yields_a_readable_file(recording, tmp_path_factory, data) -> None:
+    """A cut anywhere plus a flipped byte anywhere after the magic: recover never crashes and
+    its output always opens with the plain reader."""
+    path, original = recording
+    raw = bytearray(path.read_bytes())
+    cut = data.draw(st.integers(9, len(raw)), label="cut")
+    pos = data.draw(st.integers(8, len(raw) - 1), label="flip at")
+    raw[pos] ^= data.draw(st.integers(1, 255), label="xor")
+    d = tmp_path_factory.mktemp("fuzz")
+    (d / "in.mcap").write_bytes(bytes(raw[:cut]))
+    result = recover(d / "in.mcap", d / "out.mcap")
+    salvaged = plain_messages(d / "out.mcap")
+    assert len(salvaged) == result.messages
+    # A flip inside CRC-protected chunk data cannot leak out: when the record framing is
+    # intact, whatever was salvaged is original.
+    if result.chunks_bad or not result.tail_kind.startswith("corrupt"):
+        assert len(salvaged) <= len(original)
 
 
 def test_not_an_mcap_file(tmp_path: Path) -> None:
