@@ -50,6 +50,10 @@ def test_jitter_is_seeded_and_bounded():
     assert ja == [b.jitter_s("tof") for _ in range(200)]
     assert 0.0 <= min(ja) and max(ja) <= 0.020 and max(ja) > 0.015
     assert a.jitter_s("timestamp") == 0.0
+    hooked = Clocks(ClockConfig(jitter_fn=lambda kind, rng: 0.004 if kind == "tof" else 0.0))
+    assert hooked.jitter_s("tof") == 0.004 and hooked.jitter_s("camera") == 0.0
+    with pytest.raises(ValueError):
+        Clocks(ClockConfig(jitter_fn=lambda kind, rng: -1.0)).jitter_s("tof")
 
 
 def sim_with(clocks: ClockConfig, seconds: float = 3.0):

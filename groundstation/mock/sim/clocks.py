@@ -17,6 +17,7 @@ simulation's seeded RNG; it never changes a device stamp.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,7 +76,8 @@ class ClockConfig:
 
     ``jitter_ms`` maps a message kind (``"timestamp"``, ``"tof"``, ``"camera"``,
     ``"results"``) to the maximum of a uniform delay in milliseconds; kinds not listed have
-    no jitter.
+    no jitter. ``jitter_fn(kind, rng) -> seconds`` is a hook that replaces that (e.g. a
+    queueing model); use the rng it is given to stay deterministic.
     """
 
     stm32_drift_ppm: float = 20.0
@@ -83,6 +85,8 @@ class ClockConfig:
     gap9_drift_ppm: float = -35.0
     gap9_offset_s: float = 1.234567
     jitter_ms: dict[str, float] = field(default_factory=dict)
+    # hook: (kind, rng) -> delay in seconds; replaces jitter_ms when given
+    jitter_fn: Callable[[str, np.random.Generator], float] | None = None
 
 
 class Clocks:
@@ -102,6 +106,11 @@ class Clocks:
 
     def jitter_s(self, kind: str) -> float:
         """A fresh delay for one message of ``kind`` (0 if the kind has no jitter)."""
+        if self.config.jitter_fn is not None:
+            delay = float(self.config.jitter_fn(kind, self._rng))
+            if delay < 0.0:
+                raise ValueError(f"jitter_fn returned a negative delay for {kind!r}")
+            return delay
         max_ms = self.config.jitter_ms.get(kind, 0.0)
         if max_ms <= 0.0:
             return 0.0
