@@ -60,8 +60,10 @@ def run(inputs_path: Path, particle_num: int, seed: int, repeats: int) -> dict:
     with np.load(inputs_path) as d:
         inputs = {k: np.array(d[k]) for k in ("odom", "scan", "detections")}
     samples: dict[str, list[int]] = defaultdict(list)
-    # warm-up: numba compilation / cache load, and the LCG tables
+    # warm-up: numba compilation or cache load, and the LCG tables
+    t0 = time.perf_counter()
     list(OnboardMcl(particle_num=particle_num, seed=seed).offline(inputs))
+    first_s = time.perf_counter() - t0
     replay_s = []
     counts: dict[str, int] = {}
     for _ in range(repeats):
@@ -76,7 +78,7 @@ def run(inputs_path: Path, particle_num: int, seed: int, repeats: int) -> dict:
         for k, v in per_run.items():
             samples[k].extend(v)
         counts = {k: len(v) for k, v in per_run.items()}
-    return {"samples": samples, "replay_s": replay_s, "counts": counts}
+    return {"samples": samples, "replay_s": replay_s, "counts": counts, "first_s": first_s}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -86,10 +88,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    from . import kernels  # noqa: F401  (import + numba cache load time)
-
-    import_s = time.perf_counter() - t0
     res = run(args.inputs, args.particles, args.seed, args.repeats)
     samples, counts = res["samples"], res["counts"]
     print(f"onboard_model benchmark: {args.inputs.name}, N={args.particles}, seed {args.seed}")
@@ -111,7 +109,10 @@ def main(argv: list[str] | None = None) -> None:
         f"whole replay: {replay:.3f} s (median of {args.repeats}), C glibc reference total "
         f"{c_total:.3f} s, ratio {replay / c_total:.2f}x (required <= 3x)"
     )
-    print(f"import + numba cache load: {import_s:.2f} s")
+    print(
+        f"first replay in this process (numba cache load, or compilation when the cache is "
+        f"cold): {res['first_s']:.2f} s"
+    )
     sys.stdout.flush()
 
 
