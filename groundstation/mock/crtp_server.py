@@ -314,7 +314,7 @@ class CrtpServer:
         self._stop = threading.Event()
         self._lock = threading.RLock()
         self._blocks: dict[int, _LogBlock] = {}
-        self._client: tuple[str, int] | None = None
+        self._client: tuple[str, int] | Callable[[bytes], None] | None = None
         self._last_rx = 0.0
         self._t0 = clock()
         self._fragmenter = Fragmenter()
@@ -367,8 +367,10 @@ class CrtpServer:
         return f"udp://{host}:{port}"
 
     @property
-    def client(self) -> tuple[str, int] | None:
-        return self._client
+    def client(self) -> tuple[str, int] | str | None:
+        """The UDP address of the current client, ``"cpx"`` when CRTP comes over CPX."""
+        client = self._client
+        return "cpx" if callable(client) else client
 
     def elapsed(self) -> float:
         """Seconds since start: the time base of the fault windows."""
@@ -396,11 +398,31 @@ class CrtpServer:
         if client is None or sock is None:
             return
         for out in self.faults.apply(datagram, Direction.DOWN, self.elapsed()):
-            try:
-                sock.sendto(out, client)
-                self.stats.tx_packets += 1
-            except OSError as exc:  # the client went away; a new one may come
-                log.debug("CRTP send failed: %s", exc)
+            self._deliver(out, client)
+
+    def _deliver(self, datagram: bytes, client: tuple[str, int] | Callable[[bytes], None]) -> None:
+        try:
+            if callable(client):  # CRTP over CPX: the bridge wraps it for the TCP client
+                client(datagram)
+            elif self._sock is not None:
+                self._sock.sendto(datagram, client)
+            self.stats.tx_packets += 1
+        except OSError as exc:  # the client went away; a new one may come
+            log.debug("CRTP send failed: %s", exc)
+
+    def handle_bridged(self, packet: bytes, reply: Callable[[bytes], None]) -> None:
+        """A CRTP packet that came over CPX (cflib ``tcp://``): answers go to ``reply``.
+
+        Like the firmware after ``CPX_ENABLE_CRTP_BRIDGE``, the CPX link is then the CRTP
+        link until a packet arrives over the radio (UDP) again.
+        """
+        self.handle_datagram(packet, reply)  # type: ignore[arg-type]
+
+    def drop_bridged_client(self, reply: Callable[[bytes], None]) -> None:
+        """The CPX client that carried CRTP left."""
+        with self._lock:
+            if self._client is reply:
+                self._client = None
 
     # receiving ----------------------------------------------------------------------
     def _rx_loop(self) -> None:
@@ -421,7 +443,8 @@ class CrtpServer:
 
     def handle_datagram(self, datagram: bytes, addr: tuple[str, int]) -> None:
         """Dispatch one received datagram (public so tests can drive the server directly)."""
-        if not datagram:
+        if not datagram or len(datagram) > 1 + CRTP_MAX_DATA:
+            self.stats.malformed += 1  # no radio carries these
             return
         with self._lock:
             self.stats.rx_packets += 1
@@ -887,11 +910,11 @@ class CrtpServer:
         """The Crazyflie app's bridge: forward a frame exchanged with the GAP9.
 
         TOF_MEASUREMENT and RESULTS always go down; TIMESTAMP frames at most once a second
-        (STM32 time). Returns whether the frame was sent. Nothing is sent without a client.
+        (STM32 time). Returns whether the frame was sent. Nothing is sent while the link is silent.
         """
         if len(frame) < 2:
             raise ValueError("a GAP9 frame has at least 2 bytes")
-        if self._client is None:
+        if not self.link_connected():  # nobody listening: the radio drops them
             return False
         if frame[1] == 0:  # TIMESTAMP
             tick = self.vehicle.stm32_tick_ms()
@@ -909,11 +932,8 @@ class CrtpServer:
             now = self.clock()
             for direction in (Direction.UP, Direction.DOWN):
                 for packet in self.faults.flush(direction, self.elapsed()):
-                    if direction is Direction.DOWN and self._client and self._sock:
-                        try:
-                            self._sock.sendto(packet, self._client)
-                        except OSError:
-                            pass
+                    if direction is Direction.DOWN and self._client:
+                        self._deliver(packet, self._client)
                     elif direction is Direction.UP and self._client:
                         self.handle_datagram(packet, self._client)
             if not self._blocks:

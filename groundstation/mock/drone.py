@@ -36,7 +36,7 @@ from groundstation.mock.faults import ClockStep, FaultPlan, Faults
 from groundstation.mock.sim import commands as cmd
 from groundstation.mock.sim import events as ev
 from protocol import aideck, streamer
-from protocol.cpx import CpxPacket
+from protocol.cpx import CpxFunction, CpxPacket, CpxTarget
 from protocol.spi import Box, Odometry, Pose, ResultsFrame, TimestampFrame, TofMeasurementFrame
 
 log = logging.getLogger(__name__)
@@ -207,8 +207,16 @@ class MockDrone:
             faults=self.faults.crtp,
         )
         self.cpx: CpxServer | None = None
+        self._crtp_bridge_on = False
+        self._cpx_reply = self._reply_over_cpx  # one object: the CRTP server compares identity
         if config.cpx_port is not None:
-            self.cpx = CpxServer(host=config.host, port=config.cpx_port, faults=self.faults.cpx)
+            self.cpx = CpxServer(
+                host=config.host,
+                port=config.cpx_port,
+                faults=self.faults.cpx,
+                on_packet=self._on_cpx_packet,
+                on_connect=self._on_cpx_connect,
+            )
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t_start = 0.0
@@ -329,7 +337,10 @@ class MockDrone:
                 log.info("clock fault: %s stepped by %+g ms", clock_step.clock, clock_step.delta_ms)
             events = self.sim.advance_to(t)
         for event in events:
-            self._route(event)
+            try:
+                self._route(event)
+            except Exception:  # one bad event must not cost the others or the log service
+                log.exception("mock drone could not send %s", type(event).__name__)
         self.crtp.service()
 
     def _route(self, event: ev.SimEvent) -> None:
@@ -358,6 +369,8 @@ class MockDrone:
                 if self.cpx.send_packets(streamer.encode_message(sync)):
                     self.schedule.time_syncs += 1
         elif isinstance(event, ev.CameraEvent):
+            if not event.pixels:  # rendering is off: detections only, nothing to stream
+                return
             if self.cpx is not None and self.cpx.send_packets(self._image_packets(event)):
                 self.schedule.images += 1
         elif isinstance(event, ev.ResultsEvent):
@@ -385,6 +398,25 @@ class MockDrone:
             pixels=event.pixels,
         )
         return streamer.encode_message(image)
+
+    # CRTP over CPX (cflib tcp://) ----------------------------------------------------
+    def _reply_over_cpx(self, crtp_packet: bytes) -> None:
+        if self.cpx is not None:
+            packet = CpxPacket(CpxTarget.HOST, CpxTarget.STM32, CpxFunction.CRTP, crtp_packet)
+            self.cpx.send_packets([packet])
+
+    def _on_cpx_packet(self, packet: CpxPacket) -> None:
+        if packet.destination != CpxTarget.STM32:
+            return  # the ESP32 and GAP9 control functions are not simulated
+        if packet.function == CpxFunction.SYSTEM and packet.data[:1] == b"\x21":
+            self._crtp_bridge_on = packet.data[1:2] == b"\x01"
+        elif packet.function == CpxFunction.CRTP and self._crtp_bridge_on and packet.data:
+            self.crtp.handle_bridged(packet.data, self._cpx_reply)
+
+    def _on_cpx_connect(self, connected: bool) -> None:
+        if not connected:
+            self._crtp_bridge_on = False
+            self.crtp.drop_bridged_client(self._cpx_reply)
 
     # status --------------------------------------------------------------------------
     def status(self) -> dict[str, object]:
@@ -422,7 +454,7 @@ class MockDrone:
             f"t={s['t']:7.1f}s",
             f"pos=({x:5.2f},{y:5.2f},{z:4.2f}) yaw={yaw:+5.2f}",
             state,
-            f"crtp={'%s:%d' % client if client else 'no client'}",  # noqa: UP031
+            f"crtp={_client_text(client)}",
             f"rx={crtp['rx_packets']} tx={crtp['tx_packets']} log={crtp['log_packets']}",
             f"tof={s['tof_frames']}",
             f"cpx={'client' if s['cpx_client'] else 'none'} img={s['images']}",
@@ -434,6 +466,14 @@ class MockDrone:
                 f"faults lost={lost.lost} dup={lost.duplicated} down={lost.dropped_while_down}"
             )
         return "  ".join(parts)
+
+
+def _client_text(client: object) -> str:
+    if not client:
+        return "no client"
+    if isinstance(client, tuple):
+        return f"{client[0]}:{client[1]}"
+    return str(client)
 
 
 def results_frame(event: ev.ResultsEvent) -> ResultsFrame:

@@ -72,3 +72,31 @@ def test_stock_aideck_stream_option():
     assert len(images) >= 4
     assert all((i.header.width, i.header.height) == (160, 120) for i in images)
     assert all(len(i.data) == i.header.size == 160 * 120 * 2 for i in images)
+
+
+def test_cflib_over_tcp_runs_crtp_through_the_cpx_bridge():
+    from cflib.crazyflie.log import LogConfig
+
+    from tests.mock.conftest import close_cflib, open_cflib, wait_for
+
+    # the stock stream (function APP) keeps cflib's CPX router quiet; it does not know the
+    # streamer function 0x06 and prints an error for each such packet
+    kwargs = {"udp_port": 0, "cpx_port": 0, "stream": "aideck", "sim_options": fast_options()}
+    with MockDrone(**kwargs) as drone:
+        host, port = drone.cpx_address
+        scf = open_cflib(f"tcp://{host}:{port}")
+        stamps: list[int] = []
+        try:
+            assert drone.crtp.client == "cpx"
+            assert scf.cf.param.get_value("deck.bcAI") == "1"
+            conf = LogConfig("z", period_in_ms=20)
+            conf.add_variable("stateEstimate.z", "float")
+            conf.data_received_cb.add_callback(lambda ts, _d, _c: stamps.append(ts))
+            scf.cf.log.add_config(conf)
+            conf.start()
+            assert wait_for(lambda: len(stamps) >= 10, timeout=10)
+            conf.stop()
+        finally:
+            close_cflib(scf)
+        assert wait_for(lambda: drone.crtp.client is None, timeout=5)
+    assert (np.diff(stamps) == 20).mean() > 0.8
