@@ -70,7 +70,7 @@ def test_scripted_tour_flies_without_crashing(lab):
     assert not info & (1 << SupervisorBit.IS_CRASHED)
     assert info & (1 << SupervisorBit.IS_FLYING)
     st = sim.true_state()
-    want = sim.vehicle._script.pose_at(25.0)
+    want = sim.vehicle.script.pose_at(25.0)
     assert (st.x, st.y, st.z) == pytest.approx(want[:3], abs=1e-9)
     # the state estimate drifts from the truth (and lives in its own frame)
     e = sim.state_estimate()

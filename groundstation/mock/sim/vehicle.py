@@ -328,16 +328,17 @@ class Vehicle:
         return bool(self._blocked[v, u])
 
     @property
+    def script(self):
+        """The pattern being flown in scripted mode (None in setpoint mode)."""
+        return self._script if self.scripted else None
+
+    @property
     def scripted(self) -> bool:
         return self._script is not None and not self._script_stopped
 
     @property
     def hl_active(self) -> bool:
         return self._segment is not None or self._hl_hold is not None
-
-    @property
-    def hl_finished(self) -> bool:
-        return self._segment is None
 
     @property
     def can_fly(self) -> bool:
