@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import mpmath
 import numpy as np
+from numba import njit
 
 __all__ = [
     "sinf",
@@ -104,22 +105,38 @@ def resolve_exact(name: str, args: tuple[float, ...], guess: np.float32) -> np.f
         return _mp_to_f32(value, _F32(guess))
 
 
+@njit(cache=True, nogil=True)
+def _screen(y64, out, idx):
+    """Round y64 to binary32 into ``out`` and list the suspicious positions in ``idx``.
+
+    For a result in the binary32 normal range the rounding drops the low 29 of binary64's 52
+    mantissa bits, and the midpoint is exactly 2^28 there: a result within 2^12 binary64
+    ulps of it (relative 2^-40, MIDPOINT_TOLERANCE) is suspicious. Results outside that range
+    (0, subnormal, inf, NaN) are suspicious too and get the generic test.
+    """
+    bits = y64.view(np.uint64)
+    count = 0
+    for i in range(y64.size):
+        out[i] = np.float32(y64[i])
+        b = bits[i]
+        low = b & np.uint64(0x1FFFFFFF)
+        exponent = (b >> np.uint64(52)) & np.uint64(0x7FF)
+        near = low >= np.uint64(2**28 - 2**12) and low <= np.uint64(2**28 + 2**12)
+        outside = exponent < np.uint64(1023 - 126) or exponent > np.uint64(1023 + 127)
+        if near or outside:
+            idx[count] = i
+            count += 1
+    return count
+
+
 def round_to_f32(name: str, y64: np.ndarray, *args: np.ndarray) -> np.ndarray:
     """Round binary64 results of ``name`` to binary32, fixing the near-midpoint cases exactly."""
     y64 = np.array(y64, dtype=_F64, copy=None, order="C")  # keeps 0-d arrays 0-d
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = y64.astype(_F32)
-    # Fast screen on the bits: for a result in the binary32 normal range the rounding drops
-    # the low 29 of binary64's 52 mantissa bits, and the midpoint is exactly 2^28 there.
-    # Results outside that range (0, subnormal, inf, NaN) go to the generic test.
-    bits = y64.view(np.uint64)
-    low = bits & _LOW29
-    exponent = (bits >> np.uint64(52)) & np.uint64(0x7FF)
-    with np.errstate(over="ignore"):  # unsigned wrap-around is the point of the range test
-        suspicious = (low - _NEAR_LO) < _NEAR_WIDTH
-        suspicious |= (exponent - _EXP_LO) > _EXP_SPAN
-    if suspicious.any():
-        idx = np.flatnonzero(suspicious)
+    out = np.empty(y64.shape, dtype=_F32)
+    idx = np.empty(y64.size, dtype=np.int64)
+    count = _screen(y64.reshape(-1), out.reshape(-1), idx)
+    if count:
+        idx = idx[:count]
         hard = idx[near_midpoint(y64.reshape(-1)[idx])]
         if hard.size:
             flat_out = out.reshape(-1)
@@ -127,15 +144,6 @@ def round_to_f32(name: str, y64: np.ndarray, *args: np.ndarray) -> np.ndarray:
             for k in hard:
                 flat_out[k] = resolve_exact(name, tuple(a[k] for a in flat_args), flat_out[k])
     return out
-
-
-# Bit-screen constants: MIDPOINT_TOLERANCE relative is 2^12 binary64 ulps around 2^28.
-_TOL_ULPS = 2**12
-_LOW29 = np.uint64(2**29 - 1)
-_NEAR_LO = np.uint64(2**28 - _TOL_ULPS)
-_NEAR_WIDTH = np.uint64(2 * _TOL_ULPS + 1)
-_EXP_LO = np.uint64(1023 - 126)  # biased binary64 exponent of 2^-126
-_EXP_SPAN = np.uint64(127 + 126)  # up to 2^127
 
 
 def _as_f32(x) -> np.ndarray:
