@@ -565,17 +565,17 @@ def centerLidarPoints(origin, point, cs=None) -> np.ndarray:
     return out
 
 
+_MERGE_INDEX = np.concatenate([np.arange(o, o + 8) for o in MERGE_OFFSETS])
+
+
 def mergeScans(k: MclConstants, ranges88) -> tuple[np.ndarray, np.ndarray]:
     """88 ranges -> line scan (..., 32, 3) and mask (..., 32): front middle row, right, back, left."""
     r = np.asarray(ranges88, F32)
-    line = np.empty(r.shape[:-1] + (32, 3), dtype=F32)
-    mask = np.empty(r.shape[:-1] + (32,), dtype=np.uint8)
-    for j, off in enumerate(MERGE_OFFSETS):
-        pts, m = scan2XY(k, r[..., off : off + 8])
-        cs = (k.origin_cs[j, 0], k.origin_cs[j, 1])
-        line[..., 8 * j : 8 * j + 8, :] = centerLidarPoints(ORIGINS[j], pts, cs)
-        mask[..., 8 * j : 8 * j + 8] = m
-    return line, mask
+    lead = r.shape[:-1]
+    pts, mask = scan2XY(k, r[..., _MERGE_INDEX].reshape(lead + (4, 8)))
+    cs = (k.origin_cs[:, 0:1], k.origin_cs[:, 1:2])  # per sensor, broadcast over its 8 beams
+    line = centerLidarPoints(ORIGINS[:, None, :], pts, cs)
+    return line.reshape(lead + (32, 3)), mask.reshape(lead + (32,))
 
 
 def scan2XYZ(k: MclConstants, ranges64) -> np.ndarray:
@@ -621,25 +621,50 @@ def uv2camera(k: MclConstants, uv) -> np.ndarray:
 @njit(**JIT)
 def _weights_exponent(P, c, s, line, mask, edt, geo):
     ox, oy, res, maxy, bru, brv = geo
+    # The unmasked points (mask != 1), in order.
+    keep = np.empty(line.shape[0], dtype=np.int64)
+    m = 0
+    for j in range(line.shape[0]):
+        if mask[j] != 1:
+            keep[m] = j
+            m += 1
+    px = np.empty(m, dtype=np.float32)
+    py = np.empty(m, dtype=np.float32)
+    for q in range(m):
+        px[q] = line[keep[q], 0]
+        py[q] = line[keep[q], 1]
+    # world2map and the strict bounds test (0 < roundf(t) < MAX-1), written on the unrounded
+    # t = (x - ox)/res: with roundf half away from zero, 1 <= roundf(t) <= B-1 exactly when
+    # 0.5 <= t < B - 0.5; inside, roundf(t) = floor(t + 0.5) (exact in binary64).
+    # v = MAX_Y - roundf(tv), so 0 < v < brv when MAX_Y - brv + 0.5 <= tv < MAX_Y - 0.5.
+    half = np.float32(0.5)
+    u_lo = half
+    u_hi = bru - half
+    v_lo = (maxy - brv) + half
+    v_hi = maxy - half
+    maxy_i = np.int64(maxy)
     n = P.shape[0]
     out = np.empty(n, dtype=np.float32)
     for i in range(n):
-        total = np.uint32(0)
+        ci = c[i]
+        si = s[i]
+        xi = P[i, 0]
+        yi = P[i, 1]
+        total = 0
         valid = 0
-        non_valid = 0
-        for j in range(line.shape[0]):
-            if mask[j] == 1:
-                continue
-            x = (c[i] * line[j, 0] - s[i] * line[j, 1]) + P[i, 0]
-            y = (s[i] * line[j, 0] + c[i] * line[j, 1]) + P[i, 1]
-            u, v = _w2m(x, y, ox, oy, res, maxy)
-            # strictly inside: the border cells count as non-valid
-            if u < bru and u > 0 and v < brv and v > 0:
-                d = np.uint32(edt[np.int64(v), np.int64(u)])
+        for q in range(m):
+            x = (ci * px[q] - si * py[q]) + xi
+            y = (si * px[q] + ci * py[q]) + yi
+            tu = (x - ox) / res
+            tv = (y - oy) / res
+            if tu >= u_lo and tu < u_hi and tv >= v_lo and tv < v_hi:
+                iu = np.int64(np.float64(tu) + 0.5)
+                iv = maxy_i - np.int64(np.float64(tv) + 0.5)
+                d = np.int64(edt[iv, iu])
                 total += d * d
                 valid += 1
-            else:
-                non_valid += 1
+        non_valid = m - valid
+        # total_dist is a uint32 in C (at most 32 * 255^2: no wrap)
         tf = ((np.float32(total) * np.float32(40.0)) * np.float32(40.0)) / np.float32(4161600.0)
         tf += (np.float32(non_valid) * np.float32(5.0)) * np.float32(5.0)
         out[i] = (np.float32(-0.5) * tf) / np.float32(valid + non_valid)
