@@ -322,6 +322,10 @@ class SteeringController:
         self.close()
 
     # state ------------------------------------------------------------------------------
+    def now(self) -> float:
+        """The controller's clock (what ``CommandResult.done_at`` is measured on)."""
+        return self._clock()
+
     @property
     def mode(self) -> Mode:
         with self._lock:
