@@ -224,6 +224,7 @@ class OnboardMcl:
         self._tof_frames = 0
         self._camera_results = 0
         self.last_detection_t_ms: float | None = None
+        self.last_tof_tick_ms: int | None = None
         if self._deployed:
             # init_system(): init_uniform only; step = fusion = 0 and pred is zero-initialised.
             self._step, self._fusion = 0, 0
@@ -374,12 +375,18 @@ class OnboardMcl:
         self, tick_ms: int, odometry: Sequence[float], ranges_mm: Sequence[int]
     ) -> list[Event]:
         """One TOF_MEASUREMENT frame: odometry (x, y, z, roll, pitch, yaw) and 88 ranges in mm
-        (front 8x8 row-major, right, back, left). Returns the events it caused."""
-        od = np.asarray(odometry, dtype=F32).reshape(6)
-        mm = np.asarray(ranges_mm).reshape(88)
-        if np.any(mm < 0) or np.any(mm > 0xFFFF):
-            raise ValueError("ranges_mm must be uint16 values")
+        (front 8x8 row-major, right, back, left). Returns the events it caused (possibly
+        none). Raises ValueError on a malformed frame (wrong sizes, ranges not uint16)."""
+        od = np.asarray(odometry, dtype=F32)
+        mm = np.asarray(ranges_mm, dtype=np.float64)
+        if od.shape != (6,):
+            raise ValueError(f"odometry must be 6 floats, got shape {od.shape}")
+        if mm.shape != (88,):
+            raise ValueError(f"ranges_mm must be 88 values, got shape {mm.shape}")
+        if not (np.all(mm >= 0) and np.all(mm <= 0xFFFF) and np.all(mm == np.floor(mm))):
+            raise ValueError("ranges_mm must be uint16 values (whole millimetres)")
         row = self._tof_frames
+        self.last_tof_tick_ms = int(tick_ms)
         self._tof_frames += 1
         if self._deployed:
             # spi_decode_tof_measurement: memcpy of the six floats to input_odom_live[0..5]

@@ -160,3 +160,13 @@ def test_on_tof_validates_its_frame():
         model.on_tof(0, _frame()[:5], [0] * 88)
     with pytest.raises(ValueError):
         model.on_tof(0, _frame(), [-1] * 88)
+
+
+def test_on_tof_rejects_non_integral_or_nan_ranges():
+    model = OnboardMcl(particle_num=8, seed=1)
+    with pytest.raises(ValueError):
+        model.on_tof(0, _frame(), [1.5] * 88)
+    with pytest.raises(ValueError):
+        model.on_tof(0, _frame(), [float("nan")] * 88)
+    assert model.on_tof(7, _frame(), np.full(88, 65535, np.uint16)) == []
+    assert model.last_tof_tick_ms == 7
