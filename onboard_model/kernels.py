@@ -211,6 +211,27 @@ def _free(grid, u, v, bru, brv):
 
 
 @njit(inline="always", **JIT)
+def _valid_pose(grid, x, y, geo):
+    """is_valid(pose): world2map, the inclusive bounds test, bit 0 of the cell.
+
+    Written on the unrounded t = (x - ox)/res: with roundf half away from zero,
+    0 <= roundf(tu) <= MAX_X-1 exactly when -0.5 < tu < MAX_X-1 + 0.5, and
+    0 <= MAX_Y - roundf(tv) <= MAX_Y-1 exactly when MAX_Y - (MAX_Y-1) - 0.5 <= tv < MAX_Y + 0.5;
+    inside, roundf(t) is floor(t + 0.5) (exact in binary64; -0 for t in (-0.5, 0) is index 0).
+    NaN fails the test (the C would index with an undefined value).
+    """
+    ox, oy, res, maxy, bru, brv = geo
+    half = np.float32(0.5)
+    tu = (x - ox) / res
+    tv = (y - oy) / res
+    if not (tu > -half and tu < bru + half and tv >= (maxy - brv) - half and tv < maxy + half):
+        return False
+    iu = np.int64(np.float64(tu) + 0.5)
+    iv = np.int64(maxy) - np.int64(np.float64(tv) + 0.5)
+    return (grid[iv, iu] & 1) != 0
+
+
+@njit(inline="always", **JIT)
 def _wrap2pi(a):
     pi = np.float32(3.141592654)
     two_pi = np.float32(6.2831855)
@@ -316,10 +337,19 @@ def is_valid2D(k: MclConstants, u, v) -> np.ndarray:
     return _free_arr(k.grid, u, v, k.br_u, k.br_v)
 
 
+@njit(**JIT)
+def _valid_pose_arr(grid, x, y, geo):
+    out = np.empty(x.size, dtype=np.uint8)
+    for i in range(x.size):
+        out[i] = 1 if _valid_pose(grid, x[i], y[i], geo) else 0
+    return out
+
+
 def is_valid(k: MclConstants, x, y) -> np.ndarray:
     """1 where the world point's world2map cell is inside the map and free."""
-    u, v = world2map(k, x, y)
-    return is_valid2D(k, u, v)
+    x = np.ascontiguousarray(x, F32).reshape(-1)
+    y = np.ascontiguousarray(y, F32).reshape(-1)
+    return _valid_pose_arr(k.grid, x, y, k.geo())
 
 
 @njit(**JIT)
@@ -424,13 +454,11 @@ def _uniform_box(k: MclConstants) -> tuple:
 
 @njit(inline="always", **JIT)
 def _candidate(grid, geo, box, draws, pos):
-    """One init_uniform candidate: (valid, x, y, draws used before theta)."""
-    ox, oy, res, maxy, bru, brv = geo
+    """One init_uniform candidate from draws pos, pos+1: (valid, x, y)."""
     tlx, tly, spanx, spany = box
     x = _val(draws[pos]) * spanx + tlx
     y = _val(draws[pos + 1]) * spany + tly
-    u, v = _w2m(x, y, ox, oy, res, maxy)
-    return _free(grid, u, v, bru, brv), x, y
+    return _valid_pose(grid, x, y, geo), x, y
 
 
 @njit(**JIT)
@@ -471,7 +499,6 @@ def init_uniform(k: MclConstants, n: int, state: int) -> tuple[np.ndarray, int]:
 @njit(**JIT)
 def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
     pi = np.float32(3.141592654)
-    ox, oy, res, maxy, bru, brv = geo
     n = P.shape[0]
     for i in range(start, n):
         if pos + 36 > draws.size:
@@ -485,8 +512,7 @@ def _predict_loop(P, a, b, cmd, sig, grid, geo, box, draws, pos, start, reinit):
         x = (P[i, 0] + u1 * a[i]) - u2 * b[i]
         y = (P[i, 1] + u1 * b[i]) + u2 * a[i]
         th = _wrap2pi(u3 + P[i, 2])
-        u, v = _w2m(x, y, ox, oy, res, maxy)
-        if _free(grid, u, v, bru, brv):
+        if _valid_pose(grid, x, y, geo):
             P[i, 0] = x
             P[i, 1] = y
             P[i, 2] = th
