@@ -312,3 +312,52 @@ def test_init_uniform_refuses_a_map_without_free_space(k):
     blocked = dataclasses.replace(k, grid=np.zeros_like(k.grid))
     with pytest.raises(ValueError):
         K.init_uniform(blocked, 4, 13)
+
+
+def _edge_floats():
+    from hypothesis import strategies as st
+
+    # map-coordinate values around the half-cell ties at both ends of both axes, plus anything
+    base = st.sampled_from([-0.5, 0.5, 1.5, 300.5, 301.5, 302.5, 369.5, 370.5, 0.0, 150.5])
+    ulps = st.integers(-3, 3)
+    near = st.builds(lambda b, k: float(_nudge(np.float32(b), k)), base, ulps)
+    return st.one_of(near, st.floats(-20, 400, width=32))
+
+
+def _nudge(x, k):
+    for _ in range(abs(k)):
+        x = np.nextafter(x, np.float32(np.inf if k > 0 else -np.inf))
+    return x
+
+
+def test_is_valid_equals_world2map_then_is_valid2D(k):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(st.tuples(_edge_floats(), _edge_floats()), min_size=1, max_size=64))
+    def check(tuv):
+        t = np.array(tuv, np.float32)
+        # world points whose (x - ox)/res lands near the given map coordinates
+        x = t[:, 0] * k.resolution + k.origin_x
+        y = t[:, 1] * k.resolution + k.origin_y
+        u, v = K.world2map(k, x, y)
+        same_bits(K.is_valid(k, x, y), K.is_valid2D(k, u, v), "is_valid")
+
+    check()
+
+
+def test_strict_bounds_on_the_unrounded_coordinate():
+    # correct() tests 0 < roundf(t) < 370 as 0.5 <= t < 369.5 (and likewise for v)
+    t = np.concatenate(
+        [
+            _nudge(np.full(1, b, np.float32), kk)
+            for b in (0.5, 369.5, 1.5, 301.5)
+            for kk in range(-3, 4)
+        ]
+        + [np.linspace(-2, 372, 5001, dtype=np.float32)]
+    )
+    r = K.roundf(t)
+    np.testing.assert_array_equal((r > 0) & (r < 370), (t >= 0.5) & (t < np.float32(369.5)))
+    v = np.float32(302) - r
+    np.testing.assert_array_equal((v > 0) & (v < 301), (t >= 1.5) & (t < np.float32(301.5)))
