@@ -34,6 +34,8 @@ __all__ = [
     "PROFILES",
     "OnboardMcl",
     "offline_schedule",
+    "live_frames",
+    "LiveFrame",
     "detection_rows_from_results",
     "particles_sha256",
     "RESULTS_BOX_SCALE",
@@ -151,6 +153,37 @@ def offline_schedule(inputs: Mapping[str, np.ndarray]) -> list[tuple[str, int]]:
             cam += 1
             t_cam = _camera_time(dets, cam)
     return out
+
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """One live input derived from an offline case (``live_frames``): a ToF frame
+    (``kind == "tof"``: tick_ms, odometry, ranges_mm) or a camera result (``"det"``: t_ms,
+    rows, det_row). Feed it with ``OnboardMcl.feed``."""
+
+    kind: str
+    index: int  # scan row or detection row
+    t_ms: float
+    odometry: np.ndarray | None = None  # (6,) float32: x, y, z, roll, pitch, yaw
+    ranges_mm: np.ndarray | None = None  # (88,) int64
+    rows: np.ndarray | None = None  # (n, 6) float32 detection slots
+
+
+def live_frames(inputs: Mapping[str, np.ndarray]) -> Iterator[LiveFrame]:
+    """The live stream equivalent to an offline case (docs/onboard-model.md §4.2): each scan
+    row as a ToF frame (metres back to whole millimetres), each fused detection row right
+    after the ToF frame of the row at which the offline loop fuses it."""
+    odom = np.asarray(inputs["odom"], F32).reshape(-1, 7)
+    scan = np.asarray(inputs["scan"], F32).reshape(-1, 89)
+    dets = np.asarray(inputs["detections"], F32).reshape(-1, 62)
+    mm = np.rint(scan[:, 1:].astype(np.float64) * 1000.0).astype(np.int64)
+    for kind, i in offline_schedule(inputs):
+        if kind == "tof":
+            yield LiveFrame("tof", i, float(odom[i, 0]), odometry=odom[i, 1:7], ranges_mm=mm[i])
+        else:
+            n = min(max(int(dets[i, 1]), 0), K.MAX_DETECT_NUM)
+            rows = dets[i, 2 : 2 + 6 * n].reshape(n, 6)
+            yield LiveFrame("det", i, float(dets[i, 0]), rows=rows)
 
 
 @dataclass
@@ -401,6 +434,14 @@ class OnboardMcl:
             height = od[2]
             self._ranges = mm.astype(F32) / _MM_PER_M  # binary32 division, as intended
         return self._tof_step(pose, height, self._ranges, row)
+
+    def feed(self, frame: LiveFrame) -> list[Event]:
+        """Apply one ``LiveFrame`` (on_tof or on_detections, labelled with its rows)."""
+        if frame.kind == "tof":
+            return self.on_tof(int(frame.t_ms), frame.odometry, frame.ranges_mm)
+        if frame.kind == "det":
+            return self.on_detections(frame.t_ms, frame.rows, det_row=frame.index)
+        raise ValueError(f"unknown frame kind {frame.kind!r}")
 
     def on_detections(self, t_ms: float, rows, det_row: int | None = None) -> list[Event]:
         """One camera result: ``rows`` (n, 6) float32 slots (class, x1, y1, x2, y2, conf) in

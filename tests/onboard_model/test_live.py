@@ -8,6 +8,7 @@ import pytest
 from onboard_model.mcl import (
     OnboardMcl,
     detection_rows_from_results,
+    live_frames,
     offline_schedule,
 )
 
@@ -44,6 +45,15 @@ def test_live_intended_reproduces_the_offline_trace(name):
     model = OnboardMcl(particle_num=int(trace["particle_num"]), seed=int(trace["seed"]))
     events = [model.init_event] + feed_live(model, inputs)
     assert len(events) == len(trace["event_kind"])
+    # the packaged helper produces the same stream
+    again = OnboardMcl(particle_num=int(trace["particle_num"]), seed=int(trace["seed"]))
+    via_helper = [again.init_event]
+    for frame in live_frames(inputs):
+        via_helper += again.feed(frame)
+    assert [(e.kind, e.row, e.det_row, e.rng) for e in via_helper] == [
+        (e.kind, e.row, e.det_row, e.rng) for e in events
+    ]
+    assert via_helper[-1].sha256() == events[-1].sha256()
     for e, ev in enumerate(events):
         assert (ev.row, ev.det_row, ev.rng) == (
             trace["event_row"][e],
