@@ -67,7 +67,8 @@ def run(inputs_path: Path, particle_num: int, seed: int, repeats: int) -> dict:
     replay_s = []
     counts: dict[str, int] = {}
     for _ in range(repeats):
-        model = OnboardMcl(particle_num=particle_num, seed=seed)
+        # no per-event particle snapshots: they exist for hashing, which is excluded
+        model = OnboardMcl(particle_num=particle_num, seed=seed, snapshots=False)
         t0 = time.perf_counter()
         list(model.offline(inputs))
         replay_s.append(time.perf_counter() - t0)

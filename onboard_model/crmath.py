@@ -11,7 +11,10 @@ wrong side. Those near-midpoint inputs are detected (the binary64 result lies wi
 ``MIDPOINT_TOLERANCE`` relative distance of a midpoint, i.e. thousands of binary64 ulps, far
 more than any float64 libm error) and only they are re-evaluated with mpmath at
 ``MP_PRECISION`` bits, which decides the side of the midpoint exactly. A random input lands in
-that window with a probability of about 2^-20, so the slow path costs nothing in practice.
+that window with a probability of about 2^-15, so the slow path costs nothing in practice.
+The screen is one compiled pass over the binary64 results (``_screen``, on the bits: the
+midpoint is where the 29 dropped mantissa bits read 2^28); results outside the binary32
+normal range (0, subnormal, inf, NaN) take the generic neighbour test ``near_midpoint``.
 
 numpy's float32 ufuncs (np.sin on float32 arrays, ...) are not correctly rounded and must not
 be used anywhere in the model.

@@ -212,7 +212,8 @@ class OnboardMcl:
 
     ``map``: a SemanticMap (default: the lab map). ``particle_num``: PARTICLE_NUM. ``seed``:
     the initial ``random_int``. ``profile``: ``intended`` or ``deployed`` (live driver only;
-    ``offline`` always follows the file-driven loop).
+    ``offline`` always follows the file-driven loop). ``timer``: optional benchmark hook
+    ``(kind, ns)``. ``snapshots``: keep the particles in every event (for ``Event.sha256``).
     """
 
     def __init__(
@@ -222,6 +223,7 @@ class OnboardMcl:
         seed: int = 13,
         profile: str = "intended",
         timer: Callable[[str, int], None] | None = None,
+        snapshots: bool = True,
     ) -> None:
         if profile not in PROFILES:
             raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
@@ -238,6 +240,9 @@ class OnboardMcl:
         self.profile = profile
         # Optional benchmark hook: called with (kernel kind, nanoseconds) after each kernel.
         self._timer = timer
+        # Each event keeps a copy of the particles (64 KiB at 4096) so that it can be hashed
+        # later; long live runs that never hash can switch this off.
+        self.snapshots = bool(snapshots)
         self.init_event = self.reset()
 
     # ------------------------------------------------------------------ state
@@ -292,9 +297,8 @@ class OnboardMcl:
         return view
 
     def _event(self, kind, row, det_row, pred, cmd, aux) -> Event:
-        return Event(
-            kind, int(row), int(det_row), int(self._rng), pred, cmd, int(aux), self._cur.copy()
-        )
+        snapshot = self._cur.copy() if self.snapshots else None
+        return Event(kind, int(row), int(det_row), int(self._rng), pred, cmd, int(aux), snapshot)
 
     # ------------------------------------------------------------------ steps
     # (cosf, sinf) of the active headings are kept in step with the particles: recomputed

@@ -105,3 +105,16 @@ def test_event_without_snapshot_cannot_be_hashed():
     ev = Event("init", -1, -1, 13, None, None, 0)
     with pytest.raises(ValueError):
         ev.sha256()
+
+
+def test_snapshots_can_be_switched_off():
+    inputs = _load("seq_b.inputs.npz")
+    trace = _load("seq_b.trace.npz")
+    model = OnboardMcl(
+        particle_num=int(trace["particle_num"]), seed=int(trace["seed"]), snapshots=False
+    )
+    events = list(model.offline(inputs))
+    assert [ev.rng for ev in events] == list(trace["event_rng"])
+    with pytest.raises(ValueError):
+        events[-1].sha256()
+    assert particles_sha256(model.particles) == trace["event_sha256"][-1]
