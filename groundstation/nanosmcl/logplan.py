@@ -9,23 +9,31 @@ sensor's target status was neither 5 nor 9). So the plan requests 6 floats + 88 
 
 Firmware limits (crazyflie-firmware ``log.c``; :mod:`protocol.log`): at most 16 blocks and
 128 variables in all, and 26 value bytes per block (30 bytes of CRTP payload minus the block
-id and the 24-bit timestamp). 6 x 4 + 88 x 2 = 200 bytes need at least 8 blocks; the plan uses
-exactly 8 (the state block, 24 bytes, then the 88 ranges in frame order, 13 per block =
-26 bytes, the last one 10) and 94 variables.
+id and the 24-bit timestamp). 6 x 4 + 88 x 2 = 200 bytes need at least 8 blocks (the state
+block, 24 bytes, then the ranges 13 to a block = 26 bytes): ``entries_per_block=13``.
+
+The default plan puts at most 9 variables in a block, so that cflib creates each block with
+one CREATE packet (9 entries of 3 bytes fill it) and never APPENDs: cflib sends CREATE and
+APPEND back to back without waiting for the first reply, and the session decoder (which
+learns log layouts from the raw stream, so recordings replay) currently keeps only the last
+request per block, so a block with an APPEND decodes as garbage. The default is therefore
+11 blocks (the state block, then 88 ranges in frame order, 9 to a block, the last one 7) and
+94 variables; the dense 8-block plan is there for when the decoder queues its requests.
 
 Packet budget. Each block sends one packet per period. cflib starts blocks with the v1 START
 command, whose period is in units of 10 ms (1..254), so the choices are 10, 20, 30 ... ms.
 The Crazyradio link carries about 1000 packets/s (DESIGN 2.2) for everything: log data,
 console text, parameter and TOC traffic, the acks of the setpoints the operator streams, and
-retries on a noisy channel. The plan keeps log data to half of it: 8 blocks at 10 ms would
-be 800 packets/s (80 %: nothing left for retries and the console), at 20 ms they are 400
-packets/s (40 %). :func:`fastest_period_ms` does that sum; 20 ms is the default. The
+retries on a noisy channel. The plan keeps log data to half of it (:func:`fastest_period_ms`):
+11 blocks at 20 ms would be 550 packets/s, at 30 ms they are 367 packets/s (37 %), so the
+default plan runs at 30 ms; the dense plan's 8 blocks fit at 20 ms (400 packets/s, 40 %;
+10 ms would be 800, nothing left for retries and the console). The
 firmware's log task copies each block when its own timer fires; 400 copies of at most 26
 bytes a second are nothing for it (the real limit is the radio and the 120-packet CRTP TX
 queue, which drops log packets when the link falls behind).
 
-At 20 ms the app's ToF cycle (about 70 ms of delay plus four sensor reads, ~12-15 Hz) is
-sampled three to four times: see :mod:`groundstation.nanosmcl.rows` for how samples become
+At 20-30 ms the app's ToF cycle (about 70 ms of delay plus four sensor reads, ~12-15 Hz)
+is sampled two to four times: see :mod:`groundstation.nanosmcl.rows` for how samples become
 rows and the timing caveat.
 """
 
@@ -41,7 +49,7 @@ from protocol.log import LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_PAYLOAD, LOG_TYPE_
 RADIO_PACKETS_PER_S = 1000  # DESIGN 2.2: what the Crazyradio link carries in all
 LOG_SHARE = 0.5  # the part of it the plan lets log data use
 PERIOD_UNIT_MS = 10  # cflib's START_LOGGING period unit
-DEFAULT_PERIOD_MS = 20
+ONE_PACKET_ENTRIES = 9  # log entries a single CREATE packet holds (cflib never APPENDs then)
 
 ODOMETRY_VARIABLES: tuple[str, ...] = tuple(
     f"stateEstimate.{n}" for n in ("x", "y", "z", "roll", "pitch", "yaw")
@@ -86,21 +94,27 @@ def fastest_period_ms(
     return max(PERIOD_UNIT_MS, PERIOD_UNIT_MS * math.ceil(minimum / PERIOD_UNIT_MS - 1e-9))
 
 
-def plan_variables() -> tuple[tuple[str, ...], ...]:
-    """The variables of each block: the state block, then ranges 13 to a block."""
-    per_block = LOG_MAX_PAYLOAD // LOG_TYPE_SIZE[LogType.UINT16]
+def plan_variables(entries_per_block: int = ONE_PACKET_ENTRIES) -> tuple[tuple[str, ...], ...]:
+    """The variables of each block: the state block, then ranges ``entries_per_block`` to a
+    block (at most 13: 26 bytes of uint16)."""
+    per_block = int(entries_per_block)
+    if not 1 <= per_block <= LOG_MAX_PAYLOAD // LOG_TYPE_SIZE[LogType.UINT16]:
+        raise ValueError("entries_per_block must be 1..13")
     ranges = [RANGE_VARIABLES[i : i + per_block] for i in range(0, len(RANGE_VARIABLES), per_block)]
     return (ODOMETRY_VARIABLES, *ranges)
 
 
-def log_plan(period_ms: int | None = None) -> tuple[LogBlockSpec, ...]:
+def log_plan(
+    period_ms: int | None = None, *, entries_per_block: int = ONE_PACKET_ENTRIES
+) -> tuple[LogBlockSpec, ...]:
     """The LogBlockSpec list for :class:`~groundstation.links.radio.RadioLink`.
 
-    ``period_ms`` defaults to :func:`fastest_period_ms` for the plan's block count (20 ms).
+    ``period_ms`` defaults to :func:`fastest_period_ms` for the plan's block count (30 ms
+    for the default 11 blocks, 20 ms for ``entries_per_block=13``).
     Add :data:`groundstation.links.radio.DEFAULT_LOG_BLOCKS`' status block beside it if
     wanted; the plan's state block replaces the default state block.
     """
-    groups = plan_variables()
+    groups = plan_variables(entries_per_block)
     period = fastest_period_ms(len(groups)) if period_ms is None else int(period_ms)
     if period % PERIOD_UNIT_MS or not PERIOD_UNIT_MS <= period <= 254 * PERIOD_UNIT_MS:
         raise ValueError(f"period must be a multiple of 10 ms in 10..2540, got {period}")

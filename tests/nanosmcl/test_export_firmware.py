@@ -89,7 +89,7 @@ def test_log_recording_of_the_unmodified_firmware(tmp_path):
     with recorder.McapRecorder(mcap, background_flush=False) as rec:
         for p in session.setup():
             rec.write_raw(p)
-        for k in range(16):  # 16 rounds of 20 ms, a new sensor cycle every 4
+        for k in range(16):  # 16 rounds of the default 30 ms, a new sensor cycle every 4
             rng = random.Random(k // 4)
             values = {v: rng.randrange(0, 4000) for v in logplan.RANGE_VARIABLES}
             values.update(
@@ -98,7 +98,7 @@ def test_log_recording_of_the_unmodified_firmware(tmp_path):
             if k % 4 == 0:
                 cycles.append(values)
             for b in range(len(session.plan)):
-                rec.write_raw(session.data(b, 2000 + 20 * k + b, values))
+                rec.write_raw(session.data(b, 2000 + 30 * k + b, values))
     out = tmp_path / "h"
     assert export.run(_args(mcap, out, angles_in_degrees=True)) == 0
     back = import_inputs_headers(out)
@@ -108,7 +108,7 @@ def test_log_recording_of_the_unmodified_firmware(tmp_path):
         assert back["scan"][i, 1:].tobytes() == (mm / F32(1000.0)).tobytes()
         yaw_deg = values["stateEstimate.yaw"]
         assert back["odom"][i, 6] == F32(yaw_deg * np.pi / 180.0)
-    assert back["odom"][:, 0].tolist() == [0.0, 80.0, 160.0, 240.0]
+    assert back["odom"][:, 0].tolist() == [0.0, 120.0, 240.0, 360.0]
     # no RESULTS in such a recording: one empty detection row after the last scan
     assert back["detections"].shape == (1, 62) and back["detections"][0, 1] == 0.0
     assert back["detections"][0, 0] > back["scan"][-1, 0]

@@ -17,15 +17,17 @@ from protocol.crtp import CrtpPacket, LogChannel, Port
 from protocol.log import LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_PAYLOAD, BlockLayout, LogData
 from protocol.spi import TofMeasurementFrame
 
-PLAN = logplan.log_plan()
+PLAN = logplan.log_plan(20)  # the row tests use 20 ms rounds
+DENSE = logplan.log_plan(entries_per_block=13)
 LAYOUTS = [BlockLayout(tuple((v, logplan.VARIABLE_TYPES[v]) for v in s.variables)) for s in PLAN]
 
 
 # ---- plan ---------------------------------------------------------------------------------
 
 
-def test_plan_requests_exactly_what_the_paper_recorded():
-    names = [v for s in PLAN for v in s.variables]
+@pytest.mark.parametrize("plan", [logplan.log_plan(), DENSE])
+def test_plan_requests_exactly_what_the_paper_recorded(plan):
+    names = [v for s in plan for v in s.variables]
     assert len(names) == len(set(names)) == 94
     assert names[:6] == [f"stateEstimate.{n}" for n in ("x", "y", "z", "roll", "pitch", "yaw")]
     assert names[6:70] == [f"ToF_f_Data.ToF_{i}" for i in range(64)]
@@ -34,17 +36,25 @@ def test_plan_requests_exactly_what_the_paper_recorded():
         assert names[70 + 8 * k : 78 + 8 * k] == [f"{group}.ToF_{i}" for i in range(32, 40)]
 
 
-def test_plan_respects_every_firmware_limit():
-    assert len(PLAN) <= LOG_MAX_BLOCKS
-    assert sum(len(s.variables) for s in PLAN) <= LOG_MAX_OPS
-    for spec, layout in zip(PLAN, LAYOUTS, strict=True):
+@pytest.mark.parametrize("plan", [logplan.log_plan(), DENSE])
+def test_plan_respects_every_firmware_limit(plan):
+    layouts = [BlockLayout(tuple((v, logplan.VARIABLE_TYPES[v]) for v in s.variables))
+               for s in plan]  # fmt: skip
+    assert len(plan) <= LOG_MAX_BLOCKS
+    assert sum(len(s.variables) for s in plan) <= LOG_MAX_OPS
+    for spec, layout in zip(plan, layouts, strict=True):
         # real type sizes: float 4 bytes, uint16 2 bytes; the data packet is id + 3 + values
         size = sum(4 if v.startswith("stateEstimate") else 2 for v in spec.variables)
         assert size == logplan.block_bytes(spec.variables) <= LOG_MAX_PAYLOAD
         assert layout.packet_size == 4 + size <= 30
+    logplan.check_plan(plan)
+
+
+def test_default_blocks_fit_one_create_packet_and_dense_is_minimal():
+    default = logplan.log_plan()
+    assert len(default) == 11 and max(len(s.variables) for s in default) <= 9
     # 200 value bytes cannot go in fewer than 8 blocks of 26
-    assert len(PLAN) == -(-(6 * 4 + 88 * 2) // LOG_MAX_PAYLOAD)
-    logplan.check_plan(PLAN)
+    assert len(DENSE) == -(-(6 * 4 + 88 * 2) // LOG_MAX_PAYLOAD) == 8
 
 
 def test_check_plan_rejects_what_the_firmware_would():
@@ -60,7 +70,10 @@ def test_check_plan_rejects_what_the_firmware_would():
 
 
 def test_packet_budget_and_fastest_period():
-    budget = logplan.packet_budget(PLAN)
+    default = logplan.packet_budget(logplan.log_plan())
+    assert default.blocks == 11 and default.period_ms == 30
+    assert default.packets_per_s == pytest.approx(1000 * 11 / 30)
+    budget = logplan.packet_budget(DENSE)
     assert budget.blocks == 8 and budget.period_ms == 20
     assert budget.packets_per_s == pytest.approx(400.0)
     assert budget.radio_share == pytest.approx(0.4)
@@ -121,13 +134,13 @@ def test_complete_cycles_become_rows_with_the_right_values():
     for k, row in enumerate(rows):
         assert row.ok and row.flags == RowFlag.NONE and row.new_cycle
         assert (row.odometry, row.ranges_mm) == _expected(k)
-        assert row.tick_ms == 1000 + 20 * k + 7 and row.spread_ms == 7
+        assert row.tick_ms == 1000 + 20 * k + 10 and row.spread_ms == 10
     frame = rows[0].as_frame()
     assert isinstance(frame, TofMeasurementFrame) and frame.ranges_mm == _expected(0)[1]
 
 
 def test_rows_do_not_depend_on_the_blocks_phases():
-    phases = [13, 19, 0, 4, 18, 2, 11, 7]  # START commands arrived at arbitrary moments
+    phases = [13, 19, 0, 4, 18, 2, 11, 7, 16, 1, 9]  # START commands arrived at arbitrary moments
     rows = _run(RowAssembler(PLAN), _stream(5, phases=phases))
     # the first stamp anchors rounds; each row holds one sample of every block
     assert all(r.ok and r.spread_ms < 20 for r in rows)
@@ -141,7 +154,7 @@ def test_missing_block_flags_the_row():
     for row in rows:
         assert row.flags == RowFlag.MISSING and not row.ok
         assert row.missing == ("smcl3",)
-        assert row.ranges_mm[13 * 2 : 13 * 3] == (None,) * 13
+        assert row.ranges_mm[9 * 2 : 9 * 3] == (None,) * 9
         with pytest.raises(ValueError):
             row.as_frame()
 
@@ -158,7 +171,7 @@ def test_lost_packet_gives_a_stale_row_with_the_older_sample():
     # block 5's ranges come from cycle 1, the rest from cycle 2: a mixed row, flagged
     _, r1 = _expected(1)
     _, r2 = _expected(2)
-    s5 = slice(6 + 13 * 4 - 6, 6 + 13 * 5 - 6)
+    s5 = slice(9 * 4, 9 * 5)
     assert stale.ranges_mm[s5] == r1[s5]
     assert stale.ranges_mm[:10] == r2[:10]
 
@@ -188,7 +201,7 @@ def test_24_bit_wrap():
     stream = _stream(6, t0=t0)
     rows = _run(RowAssembler(PLAN), stream, unwrapped=False)
     assert len(rows) == 6 and all(r.ok for r in rows)
-    assert [r.tick_ms for r in rows] == [t0 + 20 * k + 7 for k in range(6)]
+    assert [r.tick_ms for r in rows] == [t0 + 20 * k + 10 for k in range(6)]
     assert rows[-1].tick_ms > 1 << 24
 
 
@@ -274,4 +287,4 @@ def test_rows_through_the_session_decoder_from_raw_packets():
             rows += [d.payload for d in asm.on_message(item)]
     assert len(rows) == 4 and all(r.ok for r in rows)
     assert [r.ranges_mm for r in rows] == [_expected(k)[1] for k in range(4)]
-    assert rows[-1].tick_ms == t0 + 60 + 7
+    assert rows[-1].tick_ms == t0 + 60 + 10
