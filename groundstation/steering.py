@@ -201,16 +201,21 @@ class Geofence:
         return None
 
     def check_path(self, a: tuple[float, float], b: tuple[float, float]) -> str | None:
-        """None if the straight segment a -> b keeps clear, else why not."""
+        """None if the straight segment a -> b keeps clear, else why not.
+
+        Within ``margin_m`` of the start only free cells are required, not the clearance:
+        a drone that drifted close to a wall must still be allowed to fly away from it."""
         length = math.hypot(b[0] - a[0], b[1] - a[1])
         steps = max(1, int(math.ceil(length / (0.5 * float(self.map.resolution)))))
         for k in range(1, steps + 1):
             f = k / steps
             px, py = a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
-            if self.check(px, py) is not None:
-                return f"the straight path to the target passes ({px:.2f}, {py:.2f}): " + str(
-                    self.check(px, py)
-                )
+            if f * length <= self.margin_m:
+                why = None if bool(self.map.is_free(px, py)) else "an obstacle or wall"
+            else:
+                why = self.check(px, py)
+            if why is not None:
+                return f"the straight path to the target passes ({px:.2f}, {py:.2f}): {why}"
         return None
 
 

@@ -44,6 +44,8 @@ _FIELDS: dict[str, tuple[str, ...]] = {
     "emergency": (),
 }
 MAX_PAYLOAD = 4096
+# Fields where null means "use the default" (the others must be numbers when present).
+_NULLABLE = frozenset(("for", "z", "yaw", "duration", "height"))
 
 
 class CommandError(ValueError):
@@ -57,12 +59,12 @@ def parse_command(command: str, payload: bytes) -> dict[str, object]:
     if len(payload) > MAX_PAYLOAD:
         raise CommandError(f"payload over {MAX_PAYLOAD} bytes")
     text = payload.decode("utf-8", errors="replace").strip()
-    if not text:
-        return {}
     try:
-        body = json.loads(text)
+        body = json.loads(text) if text else {}
     except json.JSONDecodeError as exc:
         raise CommandError(f"invalid JSON: {exc.msg}") from None
+    except RecursionError:
+        raise CommandError("JSON nested too deeply") from None
     if not isinstance(body, dict):
         raise CommandError("payload must be a JSON object")
     unknown = sorted(set(body) - set(_FIELDS[command]) - {"id"})
@@ -77,10 +79,15 @@ def parse_command(command: str, payload: bytes) -> dict[str, object]:
         elif key == "frame":
             if value not in ("odom", "map"):
                 raise CommandError('frame must be "odom" or "map"')
-        elif value is None and key in ("for", "z", "yaw", "duration", "height"):
+        elif value is None and key in _NULLABLE:
             continue
         elif isinstance(value, bool) or not isinstance(value, int | float):
             raise CommandError(f"{key} must be a number")
+        else:
+            try:
+                body[key] = float(value)
+            except OverflowError:
+                raise CommandError(f"{key} is out of range") from None
     if command == "goto" and not ({"x", "y"} <= set(body)):
         raise CommandError("goto needs x and y")
     return body

@@ -6,9 +6,17 @@ import json
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from groundstation.steering import Alignment, Geofence, Mode, SteeringController
-from groundstation.zenoh_bridge.commands import CommandError, ZenohCommandServer, parse_command
+from groundstation.zenoh_bridge.commands import (
+    COMMANDS,
+    CommandError,
+    ZenohCommandServer,
+    dispatch,
+    parse_command,
+)
 from onboard_model.map import SemanticMap
 from protocol.commander import EmergencyStop, HlGoTo, HlLand, HlTakeoff, VelocityWorldSetpoint
 from tests.steering.test_steering import FakeLink, FakeState, _free_point, _wall_point
@@ -120,3 +128,32 @@ def test_parse_command_defaults_and_types():
         parse_command("goto", b'{"x": 1, "y": 2, "relative": 1}')
     with pytest.raises(CommandError, match="object"):
         parse_command("land", b"[1]")
+
+
+def test_regressions_found_by_fuzzing():
+    for command, payload in (("goto", b""), ("goto", b'{"x": null, "y": 1}'),
+                             ("velocity", b'{"vx": 1' + b"0" * 400 + b"}"),
+                             ("land", b"[" * 2000 + b"]" * 2000)):  # fmt: skip
+        with pytest.raises(CommandError):
+            parse_command(command, payload)
+
+
+_values = st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True), st.integers(),
+                    st.text(max_size=5), st.lists(st.integers(), max_size=2))  # fmt: skip
+_fields = st.sampled_from(("x", "y", "z", "yaw", "duration", "relative", "frame", "vx", "vy",
+                           "vz", "yaw_rate", "for", "body", "height", "id", "other"))  # fmt: skip
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(COMMANDS), st.dictionaries(_fields, _values, max_size=6))
+def test_any_command_object_is_answered_not_raised(command, body):
+    link = FakeLink()
+    ctl = SteeringController(link.send, FakeState(z=0.5))  # airborne: every command reachable
+    try:
+        parsed = parse_command(command, json.dumps(body).encode())
+    except CommandError:
+        return
+    result = dispatch(ctl, command, parsed)
+    assert isinstance(result.accepted, bool) and isinstance(result.reason, str)
+    if not result.accepted:
+        assert result.reason
