@@ -61,8 +61,8 @@ class ClockFitConfig:
     floor_hold_ns: int = 2_000_000_000  # ... for this long (sender time) means a step back
     floor_hold_samples: int = 10  # ... over at least this many samples
     reorder_tolerance_ns: int = 1_000_000_000  # sender time may go back this much (reordering)
-    debias_samples: int = 400  # at most this many lowest residuals estimate the floor (0: off)
-    debias_reach: float = 0.8  # ... those within this many sender quanta of the line
+    floor_samples: int = 80  # at most this many lowest residuals locate the floor (0: off)
+    floor_reach: float = 3.0  # ... those within this many sender quanta of the line
     keep_low_ns: int = 3_000_000  # samples this close to the line are kept for the floor fit
     target_fraction: float = 0.5  # where in the window the envelope line is anchored
     refit_ns: int = 500_000_000  # refit at least this often (sender time) once warmed up
@@ -277,41 +277,15 @@ class ClockFit:
             # Too little span to see drift: the floor is the lowest offset seen.
             lowest = min(range(n), key=ys.__getitem__)
             line = (float(xs[lowest]), float(ys[lowest]), 0.0)
-        # The line rests on the lowest samples, which still sit above the true floor by
-        # roughly the gap between consecutive lowest samples. Near the floor, a stamp's
-        # uniform quantisation convolved with a latency density that is flat there gives a CDF
-        # growing like r**2, so the j-th lowest residual grows like sqrt(j) (like j for stamps
-        # at a fixed phase, where only the latency density is left): regress the lowest
-        # residuals (all samples kept near the floor, up to debias_reach quanta) on sqrt(j) and
-        # move the line down by the intercept.
+        # The line rests on the lowest samples, which still sit above the true floor by about
+        # the gap between consecutive lowest samples; _floor_below locates the floor from the
+        # shape of the lowest residuals' distribution and the line moves down by that much.
         xc, yc, slope = line
-        low = np.array(self._low, dtype=np.float64).reshape(-1, 2)
-        z = np.sort(low[:, 1] - (yc + slope * (low[:, 0] - xc)))
-        reach = cfg.debias_reach * cfg.sender_quantum_ns
-        k = int(np.searchsorted(z, reach, side="right"))
-        k = min(max(k, 8), cfg.debias_samples, len(z))
-        support = 2 if slope != 0.0 else 1  # residuals of the points the line rests on: 0
-        used = z[support:k]
-        delta = 0.0
-        sigma = float(cfg.sender_quantum_ns)
-        if cfg.debias_samples and len(used) >= 4:
-            ranks = np.arange(support + 1, k + 1, dtype=np.float64)
-            if cfg.stamp_phase is None:
-                ranks = np.sqrt(ranks)
-            beta, alpha = np.polyfit(ranks, used, 1)
-            delta = min(max(-float(alpha), 0.0), 2.0 * cfg.sender_quantum_ns)
-            fitted = alpha + beta * ranks
-            dof = max(len(used) - 2, 1)
-            s2 = float(np.sum((used - fitted) ** 2)) / dof
-            mean_r = float(ranks.mean())
-            sxx = float(np.sum((ranks - mean_r) ** 2))
-            se_alpha = math.sqrt(s2 * (1.0 / len(used) + mean_r**2 / sxx))
-            # The order statistics are strongly correlated, so the regression's standard error
-            # alone is far too optimistic; in simulation (docs/time.md) the RMS error of the
-            # corrected line tracks the size of the correction itself across latency laws.
-            sigma = max(math.hypot(se_alpha, delta), 1.0)
-        elif len(used):
-            sigma = max(float(used.mean()), 1.0)
+        delta, sigma = 0.0, float(cfg.sender_quantum_ns)
+        if cfg.floor_samples and len(self._low) >= 8:
+            low = np.array(self._low, dtype=np.float64).reshape(-1, 2)
+            z = np.sort(low[:, 1] - (yc + slope * (low[:, 0] - xc)))
+            delta, sigma = _floor_below(z, cfg)
         self._line = (xc, yc - delta, slope)
         self._floor_sigma_ns = sigma
 
@@ -385,6 +359,43 @@ class ClockFit:
             span_ns=int(self._bins[-1][1] - self._bins[0][1]),
             restarts=self.restarts,
         )
+
+
+_THETAS = np.linspace(0.0, 1.5, 151)  # candidate floor depths, in sender quanta
+
+
+def _floor_below(z_ns: np.ndarray, cfg: ClockFitConfig) -> tuple[float, float]:
+    """How far (ns) the true floor lies below residual 0, and a 1-sigma uncertainty.
+
+    ``z_ns``: sorted residuals of the samples near the line. Their count below ``z`` follows
+    ``A * g(z + theta)``, where ``g`` is the CDF shape of (stamp position within its quantum
+    + latency) for a latency density that is flat near its minimum: ``s**2 / 2`` up to one
+    quantum (uniform position convolved with flat latency), ``s - 1/2`` beyond. With a
+    known stamp phase only the latency is left and ``g(s) = s``. For each candidate depth
+    ``theta`` the scale ``A`` is a linear least-squares fit; the depth with the smallest
+    residual wins. Using only the lowest ``floor_samples`` (within ``floor_reach`` quanta)
+    keeps the flat-density assumption local, whatever the latency law further up.
+    """
+    q = float(cfg.sender_quantum_ns)
+    z = z_ns / q
+    z = z[z <= cfg.floor_reach][: cfg.floor_samples]
+    if len(z) < 8:
+        return 0.0, q
+    counts = np.arange(1, len(z) + 1, dtype=np.float64) - 0.5
+    s = z[None, :] + _THETAS[:, None]
+    if cfg.stamp_phase is None:
+        g = np.where(s < 1.0, 0.5 * s * s, s - 0.5)
+    else:
+        g = s
+    a = (g @ counts) / np.maximum(np.einsum("ij,ij->i", g, g), 1e-300)
+    resid = counts[None, :] - a[:, None] * g
+    sse = np.einsum("ij,ij->i", resid, resid)
+    best = int(np.argmin(sse))
+    theta = float(_THETAS[best])
+    # Resolution of the floor: where the first sample is expected under the fitted law.
+    scale = float(a[best])
+    first = math.sqrt(2.0 / scale) if cfg.stamp_phase is None else 1.0 / scale
+    return theta * q, max(math.hypot(theta, min(first, 1.0)) * q, 1.0)
 
 
 def _lp_envelope(xs: list[int], ys: list[int], x_mean: float) -> tuple[float, float, float] | None:
