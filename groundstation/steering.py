@@ -64,6 +64,7 @@ log = logging.getLogger(__name__)
 
 # cflib sends every packet with both link bits set; the tx capture then matches ours.
 _LINK_BITS = 3
+_LINK_DOWN = "the link did not take the command (not connected?)"
 
 
 @dataclass(frozen=True, slots=True)
@@ -414,7 +415,8 @@ class SteeringController:
                 return self._refuse(name, "duration must be > 0 s")
             now = self._clock()
             reason = f"takeoff to {height:.2f} m in {duration:.1f} s"
-            self._emit(name, reason, HlTakeoff(height, duration, use_current_yaw=True))
+            if not self._emit(name, reason, HlTakeoff(height, duration, use_current_yaw=True)):
+                return self._refuse(name, _LINK_DOWN)
             self._velocity = None
             odo = self.odometry()
             x, y, yaw = (odo.x, odo.y, odo.yaw) if odo else (0.0, 0.0, 0.0)
@@ -496,8 +498,9 @@ class SteeringController:
             if self._mode == Mode.VELOCITY:
                 msgs.append(NotifySetpointStop())
             msgs.append(HlGoTo(tx, ty, tz, tyaw, duration))
+            if not self._emit(name, reason, *msgs):
+                return self._refuse(name, _LINK_DOWN)
             self._velocity = None
-            self._emit(name, reason, *msgs)
             self._target = (tx, ty, tz, tyaw)
             self._set_mode(Mode.HOLDING, None)
             return CommandResult(name, True, reason, now + duration)
@@ -644,11 +647,13 @@ class SteeringController:
         if self._mode == Mode.VELOCITY:
             msgs.append(NotifySetpointStop())
         msgs.append(HlLand(0.0, duration, use_current_yaw=True))
-        self._velocity = None
+        self._velocity = None  # streaming stops whatever the link says: it cannot help now
         now = self._clock()
         full = f"{reason}: land in {duration:.1f} s"
-        self._emit(name, full, *msgs)
+        ok = self._emit(name, full, *msgs)
         self._set_mode(Mode.LANDING, now + duration + 0.5)
+        if not ok:
+            return CommandResult(name, False, f"{full}; {_LINK_DOWN}")
         return CommandResult(name, True, full, now + duration + 0.5)
 
     def _hold(self, name: str, reason: str) -> CommandResult:
@@ -665,10 +670,12 @@ class SteeringController:
             msgs.append(HlGoTo(0.0, 0.0, 0.0, 0.0, self.hold_duration_s, relative=True))
         self._velocity = None
         full = f"{reason}: hold position"
-        self._emit(name, full, *msgs)
+        ok = self._emit(name, full, *msgs)
         self._target = target
         self._set_mode(Mode.HOLDING, None)
         now = self._clock()
+        if not ok:
+            return CommandResult(name, False, f"{full}; {_LINK_DOWN}")
         return CommandResult(name, True, full, now + self.hold_duration_s)
 
     def _emit(self, command: str, reason: str, *msgs: CrtpMessage) -> bool:

@@ -368,3 +368,19 @@ def test_velocity_toward_a_wall_is_ended_by_the_fence(link, lab):
         assert "geofence" in c.last_reason
     finally:
         c.close()
+
+
+def test_a_dead_link_refuses_instead_of_pretending(link, state):
+    c = SteeringController(link.send, state)
+    link.accept = False
+    r = c.takeoff(0.5)
+    assert not r.accepted and "link" in r.reason
+    assert c.mode == Mode.LANDED
+    link.accept = True
+    _fly(c, state, link)
+    link.accept = False
+    r = c.goto(0.2, 0.0, 0.5)
+    assert not r.accepted and "link" in r.reason
+    r = c.operator_lost("exit")
+    assert not r.accepted and "link" in r.reason
+    assert link.of(HlLand)  # it was still tried
