@@ -23,6 +23,8 @@ loop owns the recorder.
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import json
 import logging
 import os
@@ -280,7 +282,9 @@ class McapRecorder:
             self._add(topic, cid, t_host_ns, data)
 
     def write_json(self, topic: str, t_host_ns: int, obj: Any) -> None:
-        """A JSON object on a schema-less ``json`` channel (status, HIL divergence...)."""
+        """A JSON object on a schema-less ``json`` channel (status, HIL divergence...).
+        Dataclasses become objects, enums their values, numpy scalars/arrays numbers/lists,
+        bytes hex strings."""
         data = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_json_default)
         with self._lock:
             cid = self._json_channel(topic)
@@ -522,6 +526,10 @@ class McapRecorder:
 
 
 def _json_default(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    if isinstance(obj, enum.Enum):
+        return obj.value
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):

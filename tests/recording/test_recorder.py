@@ -8,6 +8,7 @@ import math
 import struct
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,13 @@ def test_overlapping_chunks_come_back_in_log_time_order(tmp_path: Path) -> None:
     assert window == expected and window
 
 
+@dataclass(frozen=True)
+class Divergence:
+    dx: float
+    link: Link
+    rows: np.ndarray
+
+
 def test_decoded_channels_decode_with_foxglove(tmp_path: Path) -> None:
     path = tmp_path / "decoded.mcap"
     grid = np.zeros((20, 30), dtype=np.uint16)
@@ -165,7 +173,7 @@ def test_decoded_channels_decode_with_foxglove(tmp_path: Path) -> None:
         rec.write_map(smap)
         rec.write_tf(t, "map", "base_link", 1.0, 2.0, 0.5, yaw=0.25)
         rec.write_json("/status", t, {"drops": {"crtp": 2}, "rate": np.float32(1.5)})
-        rec.write_json("/hil/divergence", t, {"dx": 0.01})
+        rec.write_json("/hil/divergence", t, Divergence(0.01, Link.CRTP, np.arange(2)))
     summary, messages, metadata = read_all(path)
     by_topic = {}
     for schema, channel, msg in messages:
@@ -230,7 +238,11 @@ def test_decoded_channels_decode_with_foxglove(tmp_path: Path) -> None:
     (_, status_ch, status_msg) = by_topic["/status"][0]
     assert status_ch.message_encoding == "json" and status_ch.schema_id == 0
     assert json.loads(status_msg.data) == {"drops": {"crtp": 2}, "rate": 1.5}
-    assert json.loads(by_topic["/hil/divergence"][0][2].data) == {"dx": 0.01}
+    assert json.loads(by_topic["/hil/divergence"][0][2].data) == {
+        "dx": 0.01,
+        "link": "crtp",
+        "rows": [0, 1],
+    }
     assert metadata["map"]["id"] == smap.sha256
     # The schemas are self-contained: mcap-protobuf-support decodes every channel from them.
     with open(path, "rb") as f:
