@@ -159,6 +159,7 @@ class McapRecorder:
         self._fsync = fsync
         self._lock = threading.Lock()
         self._closed = False
+        self._final_size = 0
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}  # topic -> channel id
         self._channel_types: dict[str, str] = {}  # topic -> schema name or encoding
@@ -494,7 +495,7 @@ class McapRecorder:
     def bytes_written(self) -> int:
         """Bytes handed to the file so far (the file size after the last flush)."""
         with self._lock:
-            return self._file.tell()
+            return self._final_size if self._closed else self._file.tell()
 
     @property
     def closed(self) -> bool:
@@ -510,6 +511,7 @@ class McapRecorder:
             try:
                 self._writer.finish()
                 self._file.flush()
+                self._final_size = self._file.tell()
                 if self._fsync:
                     os.fsync(self._file.fileno())
             finally:

@@ -274,6 +274,7 @@ def test_a_topic_keeps_its_type(tmp_path: Path) -> None:
             rec.write_image(T0, b"x", topic="/model/pose")
     with pytest.raises(RuntimeError):
         rec.write_raw(RawPacket(T0, Link.CRTP, Direction.RX, b""))
+    assert rec.closed and rec.bytes_written == (tmp_path / "t.mcap").stat().st_size
 
 
 def test_flushed_chunks_are_on_disk_before_close(tmp_path: Path) -> None:
