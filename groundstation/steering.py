@@ -161,6 +161,59 @@ class Alignment:
         return c * dx + s * dy, -s * dx + c * dy
 
 
+class MapAligner:
+    """A core-loop sink that places the odometry frame in the map from the model's pose.
+
+    Early model poses are guesses (the particles start spread over the whole map), and a
+    wrong alignment would move the geofence, so the controller's alignment is only set
+    while the last particle set's weighted spread (RMS distance to its mean) is under
+    ``max_spread_m``; until then it stays as it was (None: goto is refused when fenced).
+    """
+
+    def __init__(self, controller: SteeringController, odometry: Callable[[], Odometry | None],
+                 max_spread_m: float = 0.3) -> None:  # fmt: skip
+        self.controller = controller
+        self._odometry = odometry
+        self.max_spread_m = float(max_spread_m)
+        self.spread_m: float | None = None
+        self.updates = 0
+
+    def on_raw(self, pkt: object) -> None:
+        pass
+
+    def on_message(self, msg: object) -> None:
+        from groundstation.messages import ModelParticles, ModelPose
+
+        p = getattr(msg, "payload", None)
+        if isinstance(p, ModelParticles):
+            self.spread_m = particle_spread(p.particles)
+        elif isinstance(p, ModelPose):
+            if self.spread_m is None or self.spread_m > self.max_spread_m:
+                return
+            odo = self._odometry()
+            if odo is None or not all(math.isfinite(v) for v in (p.x, p.y, p.yaw)):
+                return
+            self.controller.alignment = Alignment.from_poses((p.x, p.y, p.yaw),
+                                                             (odo.x, odo.y, odo.yaw))  # fmt: skip
+            self.updates += 1
+
+    def close(self) -> None:
+        pass
+
+
+def particle_spread(particles: object) -> float:
+    """Weighted RMS distance of (N, 4) particles (x, y, yaw, w) to their weighted mean."""
+    a = np.asarray(particles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] < 4:
+        return math.inf
+    w = np.clip(a[:, 3], 0.0, None)
+    if not np.isfinite(w).all() or w.sum() <= 0:
+        w = np.ones(len(a))
+    w = w / w.sum()
+    mx, my = float(w @ a[:, 0]), float(w @ a[:, 1])
+    return float(math.sqrt(w @ ((a[:, 0] - mx) ** 2 + (a[:, 1] - my) ** 2)))
+
+
 class Geofence:
     """Where the drone may go, in the map frame: inside the map's bounds shrunk by
     ``margin_m``, on free cells with no occupied cell within ``margin_m``, between

@@ -384,3 +384,33 @@ def test_a_dead_link_refuses_instead_of_pretending(link, state):
     r = c.operator_lost("exit")
     assert not r.accepted and "link" in r.reason
     assert link.of(HlLand)  # it was still tried
+
+
+def test_map_aligner_waits_for_a_converged_model(link):
+    import numpy as np
+
+    from groundstation.messages import Decoded, ModelParticles, ModelPose
+    from groundstation.packets import Link
+    from groundstation.steering import MapAligner, particle_spread
+
+    state = FakeState(x=0.5, y=0.0, yaw=0.0)
+    c = SteeringController(link.send, state)
+    aligner = MapAligner(c, state, max_spread_m=0.3)
+    rng = np.random.default_rng(1)
+
+    def feed(payload):
+        aligner.on_message(Decoded(0, Link.CRTP, payload))
+
+    spread = np.column_stack([rng.uniform(-5, 5, (500, 2)), np.zeros(500), np.ones(500)])
+    assert particle_spread(spread) > 2.0
+    feed(ModelParticles(spread))
+    feed(ModelPose(3.0, 1.0, math.pi / 2, "predict"))
+    assert c.alignment is None  # not converged: the fence keeps refusing
+    tight = np.column_stack([rng.normal(3.0, 0.05, (500, 2)), np.zeros(500), np.ones(500)])
+    feed(ModelParticles(tight))
+    feed(ModelPose(3.0, 1.0, math.pi / 2, "predict"))
+    a = c.alignment
+    assert a is not None and aligner.updates == 1
+    # the odometry pose (0.5, 0, yaw 0) maps onto the model's (3, 1, pi/2)
+    assert a.to_map(0.5, 0.0) == pytest.approx((3.0, 1.0))
+    assert a.theta == pytest.approx(math.pi / 2)
