@@ -37,7 +37,11 @@ def bench_raw(tmp: Path, n: int = 200_000) -> Path:
     t = time.perf_counter()
     count = sum(1 for _ in iter_raw_packets(path))
     dt = time.perf_counter() - t
-    print(f"reader iter_raw_packets: {count / dt:,.0f} packets/s")
+    print(f"reader iter_raw_packets (log-time order): {count / dt:,.0f} packets/s")
+    t = time.perf_counter()
+    count = sum(1 for _ in iter_raw_packets(path, log_time_order=False))
+    dt = time.perf_counter() - t
+    print(f"reader iter_raw_packets (write order, as replay uses): {count / dt:,.0f} packets/s")
     t = time.perf_counter()
     with open(path, "rb") as f:
         count = sum(1 for _ in make_reader(f).iter_messages())
