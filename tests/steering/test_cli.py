@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pty
 import select
@@ -159,3 +160,38 @@ def test_subscribe_prints_what_arrives():
     assert len(lines) == 3
     key, _, body = lines[0].partition(": ")
     assert key == "cf/cf/pose" and json.loads(body)["frame"] == "map"
+
+
+def test_teleop_keys_map_to_commands():
+    import argparse
+    import curses
+
+    from groundstation.commands.teleop import ESC, _Lost, handle_key
+    from groundstation.steering import Mode, SteeringController
+    from protocol.commander import EmergencyStop, HlLand, HlTakeoff, VelocityWorldSetpoint
+    from tests.steering.test_steering import FakeLink, FakeState
+
+    link = FakeLink()
+    state = FakeState(yaw=math.pi / 2)  # facing +y: body forward is world +y
+    ctl = SteeringController(link.send, state)
+    args = argparse.Namespace(speed=0.3, vz=0.2, yaw_rate=45.0, height=0.5, key_time=0.7)
+    assert "REFUSED" in handle_key(ctl, ord("w"), args)  # not flying yet
+    handle_key(ctl, ord("T"), args)
+    assert link.of(HlTakeoff)
+    state.pose = (0.0, 0.0, 0.5, math.pi / 2)
+    assert wait_for(lambda: ctl.mode == Mode.HOLDING, 5.0)  # takeoff's planned time passed
+    link.clear()
+    handle_key(ctl, curses.KEY_UP, args)
+    ((_, sp),) = link.of(VelocityWorldSetpoint)
+    assert (sp.vx, sp.vy) == pytest.approx((0.0, 0.3), abs=1e-6)
+    link.clear()
+    handle_key(ctl, ord("q"), args)
+    ((_, sp),) = link.of(VelocityWorldSetpoint)
+    assert sp.yawrate == pytest.approx(45.0, rel=1e-5)
+    assert handle_key(ctl, ord("?"), args) is None
+    handle_key(ctl, ord("l"), args)
+    assert link.of(HlLand) and ctl.mode == Mode.LANDING
+    handle_key(ctl, ESC, args)
+    assert link.of(EmergencyStop)
+    with pytest.raises(_Lost):
+        handle_key(ctl, ord("x"), args)
