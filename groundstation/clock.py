@@ -394,6 +394,8 @@ def _floor_below(z_ns: np.ndarray, cfg: ClockFitConfig) -> tuple[float, float]:
     theta = float(_THETAS[best])
     # Resolution of the floor: where the first sample is expected under the fitted law.
     scale = float(a[best])
+    if scale <= 0.0:
+        return theta * q, q
     first = math.sqrt(2.0 / scale) if cfg.stamp_phase is None else 1.0 / scale
     return theta * q, max(math.hypot(theta, min(first, 1.0)) * q, 1.0)
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from groundstation.clock import ClockFit, ClockFitConfig, ClockModel, ClockModelConfig
 
@@ -303,6 +305,30 @@ def test_gap9_to_host_composes_both_fits() -> None:
     err = mapped - link.event_host_true
     # Both fits are used non-causally here (fully fed), so the combined error stays small.
     assert percentiles_ms(err)[1] < 1.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 2**62), st.integers(0, 2**40)),
+        min_size=1,
+        max_size=300,
+    ),
+    st.booleans(),
+)
+def test_any_input_is_survived(pairs, locked) -> None:
+    """Duplicates, clocks running backwards, giant jumps: never an exception, always a finite
+    mapping (or None before the first sample)."""
+    cfg = ClockFitConfig(stamp_phase=0.0 if locked else None)
+    model = ClockModel(ClockModelConfig(tick=cfg, gap9=cfg))
+    for host, tick in pairs:
+        model.observe_tick(host, tick)
+        model.observe_time_sync(tick, host // 1000)
+        mapped = model.tick_to_host_ns(tick)
+        assert mapped is not None and np.isfinite(float(mapped))
+        assert np.isfinite(model.gap9_to_tick_ms(host // 1000))
+    assert model.tick_uncertainty_ns() > 0
+    model.status()
 
 
 def test_clock_fit_inverse_is_consistent() -> None:
