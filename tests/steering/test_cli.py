@@ -102,8 +102,11 @@ def _read_until(fd: int, text: str, timeout: float) -> str:
 def test_teleop_flies_from_keys_and_lands_when_the_terminal_goes(drone):
     pid, fd = pty.fork()
     if pid == 0:  # child: the teleop process on the pty
-        os.environ["TERM"] = "xterm"
-        os.execv(sys.executable, [*CMD, "teleop", "--uri", drone.crtp_uri, "--key-time", "0.7"])
+        try:
+            os.environ["TERM"] = "xterm"
+            os.execv(sys.executable, [*CMD, "teleop", "--uri", drone.crtp_uri, "--key-time", "0.7"])
+        finally:
+            os._exit(127)  # never return into pytest in the child
     try:
         screen = _read_until(fd, "ready", 25.0)
         assert "teleop" in screen, screen[-500:]
