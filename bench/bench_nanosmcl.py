@@ -8,7 +8,7 @@ import time
 from groundstation.core import CoreLoop
 from groundstation.links.radio import RadioLink
 from groundstation.nanosmcl.logplan import log_plan, packet_budget
-from groundstation.nanosmcl.rows import MeasurementRow, RowAssembler
+from groundstation.nanosmcl.rows import CycleSelector, MeasurementRow, RowAssembler
 from tests.nanosmcl.persona_server import PersonaDrone, classify_rows
 
 
@@ -49,7 +49,10 @@ def measure(plan, seconds: float = 10.0, read_ms: int = 3) -> dict[str, float]:
     ok = [r for r in rows if r.ok]
     new = [r for r in ok if r.new_cycle]
     span = (rows[-1].tick_ms - rows[0].tick_ms) / 1000.0
-    c_all, c_new = classify_rows(ok, truth), classify_rows(new, truth)
+    c_all, c_new = classify_rows(ok, truth, plan), classify_rows(new, truth, plan)
+    selector = CycleSelector()
+    chosen = [c for r in rows for c in selector.push(r)]
+    c_chosen = classify_rows(chosen, truth, plan)
     return {
         "period_ms": plan[0].period_ms,
         "blocks": len(plan),
@@ -59,6 +62,8 @@ def measure(plan, seconds: float = 10.0, read_ms: int = 3) -> dict[str, float]:
         "new_cycle_rows_per_s": len(new) / span,
         "mixed_share_all_rows": c_all["mixed"] / max(1, len(ok)),
         "mixed_share_new_cycle_rows": c_new["mixed"] / max(1, len(new)),
+        "confirmed_rows_per_s": len(chosen) / span,
+        "mixed_share_confirmed_rows": c_chosen["mixed"] / max(1, len(chosen)),
         "log_packets_per_s_sent": log_packets / elapsed,
         "budget_packets_per_s": packet_budget(plan).packets_per_s,
     }

@@ -6,8 +6,10 @@ The recording's raw packets are decoded again exactly as in the live session
 
 * TOF_MEASUREMENT frames (our bridge app: the very frames the GAP9 got), or
 * the log blocks of the unmodified Nano-SMCL firmware, assembled by
-  :class:`~groundstation.nanosmcl.rows.RowAssembler`; only rows without a flag that start a
-  new sensor cycle are kept (see docs/nano-smcl-firmware.md for the timing caveat).
+  :class:`~groundstation.nanosmcl.rows.RowAssembler`; one row per sensor cycle is kept
+  (:class:`~groundstation.nanosmcl.rows.CycleSelector`: a good row that the next round
+  repeats; ``--no-confirm`` keeps every good row that starts a new cycle, mixed ones included;
+  see docs/nano-smcl-firmware.md for the timing caveat).
 
 ``--source auto`` takes frames if the recording has any, else log rows. Ranges become metres
 as the firmware intends (``float(mm) / 1000.0f``, binary32). Detection rows come from RESULTS
@@ -37,7 +39,7 @@ import numpy as np
 from groundstation.decoding import SessionDecoder
 from groundstation.messages import Decoded
 from groundstation.model_stage import occupied_boxes
-from groundstation.nanosmcl.rows import MeasurementRow, RowAssembler
+from groundstation.nanosmcl.rows import CycleSelector, MeasurementRow, RowAssembler
 from groundstation.recording.reader import RecordingError, iter_raw_packets
 from onboard_model.cheaders import MAX_DETECTIONS, export_inputs_headers
 from onboard_model.mcl import detection_rows_from_results
@@ -74,25 +76,23 @@ def inputs_from_recording(
     profile: str = "intended",
     angles_in_degrees: bool = False,
     absolute_time: bool = False,
+    confirm: bool = True,
 ) -> ExportResult:
     """Decode a recording into the offline inputs layout (odom, scan, detections)."""
     if source not in ("auto", "frames", "logs"):
         raise ValueError("source must be auto, frames or logs")
     decoder = SessionDecoder()
     assembler = RowAssembler()
+    selector = CycleSelector(confirm=confirm)
     frames: list[_Row] = []
     log_rows: list[_Row] = []
-    skipped = 0
     errors = 0
     # detection rows are stamped with the tick of the scan row they follow, per source
     dets: dict[str, list[tuple[int, np.ndarray]]] = {"frames": [], "logs": []}
 
     def take_row(row: MeasurementRow) -> None:
-        nonlocal skipped
-        if row.ok and row.new_cycle:
-            log_rows.append(_Row(row.tick_ms, tuple(row.odometry), tuple(row.ranges_mm)))  # type: ignore[arg-type]
-        else:
-            skipped += 1
+        for r in selector.push(row):
+            log_rows.append(_Row(r.tick_ms, tuple(r.odometry), tuple(r.ranges_mm)))  # type: ignore[arg-type]
 
     def take_results(frame: spi.ResultsFrame) -> None:
         boxes = occupied_boxes(frame.boxes)
@@ -118,6 +118,7 @@ def inputs_from_recording(
                 take_results(payload)
     for row in assembler.flush():
         take_row(row)
+    skipped = selector.skipped + selector.unconfirmed
 
     chosen = source
     if source == "auto":
@@ -150,7 +151,8 @@ def inputs_from_recording(
         detections[0, 0] = odom[-1, 0] + F32(NO_DETECTION_DELAY_MS)
         notes.append("no RESULTS frames: sem_q.h holds one empty row after the last scan")
     if chosen == "logs":
-        notes.append(f"log rows: {len(rows)} kept, {skipped} flagged or repeating a cycle")
+        notes.append(f"log rows: {len(rows)} kept (one per sensor cycle), {skipped} flagged, "
+                     f"repeating a cycle or unconfirmed ({selector.unconfirmed})")  # fmt: skip
     inputs = {"odom": odom, "scan": scan, "detections": detections}
     return ExportResult(inputs, chosen, len(rows), len(det_list), skipped, errors, notes)
 
@@ -174,6 +176,9 @@ def register(subparsers: Any) -> None:
                         help="how RESULTS boxes become detection slots (default: intended)")  # fmt: skip
     parser.add_argument("--angles-in-degrees", action="store_true",
                         help="convert roll/pitch/yaw from degrees (a real stateEstimate) to rad")  # fmt: skip
+    parser.add_argument("--no-confirm", dest="confirm", action="store_false",
+                        help="log rows: keep every new-cycle row, not only those the next "
+                        "round repeats (mixed rows then pass)")  # fmt: skip
     parser.add_argument("--absolute-time", action="store_true",
                         help="keep STM32 ticks as t (default: ms since the first row)")  # fmt: skip
     parser.set_defaults(func=run)
@@ -187,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
             profile=args.profile,
             angles_in_degrees=args.angles_in_degrees,
             absolute_time=args.absolute_time,
+            confirm=getattr(args, "confirm", True),
         )
         paths = export_inputs_headers(result.inputs, args.output)
     except (OSError, RecordingError, ValueError) as exc:

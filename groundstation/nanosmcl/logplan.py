@@ -65,6 +65,13 @@ VARIABLE_TYPES: dict[str, int] = {
     **{v: LogType.FLOAT for v in ODOMETRY_VARIABLES},
     **{v: LogType.UINT16 for v in RANGE_VARIABLES},
 }
+# log types of the stock status variables (crazyflie-firmware), for the limit checks
+STATUS_TYPES: dict[str, int] = {
+    "pm.vbat": LogType.FLOAT,
+    "radio.rssi": LogType.UINT8,
+    "supervisor.info": LogType.UINT16,
+}
+KNOWN_TYPES: dict[str, int] = {**VARIABLE_TYPES, **STATUS_TYPES}
 BLOCK_PREFIX = "smcl"
 
 
@@ -78,7 +85,7 @@ class PacketBudget:
     max_block_bytes: int
 
 
-def block_bytes(variables: Sequence[str], types: dict[str, int] = VARIABLE_TYPES) -> int:
+def block_bytes(variables: Sequence[str], types: dict[str, int] = KNOWN_TYPES) -> int:
     """Value bytes of a block in a data packet (from the real log type sizes)."""
     return sum(LOG_TYPE_SIZE[int(types[v])] for v in variables)
 
@@ -125,7 +132,20 @@ def log_plan(
     return specs
 
 
-def check_plan(specs: Sequence[LogBlockSpec], types: dict[str, int] = VARIABLE_TYPES) -> None:
+def nano_smcl_log_blocks(period_ms: int | None = None) -> tuple[LogBlockSpec, ...]:
+    """What ``record``/``run --firmware nano-smcl`` give the RadioLink: the default plan plus
+    the stock status block (pm.vbat, radio.rssi, supervisor.info at 500 ms). The row
+    assembler ignores the status block; it must be built with the same plan
+    (``RowAssembler(log_plan(period_ms))``)."""
+    from groundstation.links.radio import DEFAULT_LOG_BLOCKS
+
+    status = tuple(s for s in DEFAULT_LOG_BLOCKS if s.name == "status")
+    specs = log_plan(period_ms) + status
+    check_plan(specs)
+    return specs
+
+
+def check_plan(specs: Sequence[LogBlockSpec], types: dict[str, int] = KNOWN_TYPES) -> None:
     """ValueError unless ``specs`` fits the firmware's log limits."""
     if len(specs) > LOG_MAX_BLOCKS:
         raise ValueError(f"{len(specs)} blocks > {LOG_MAX_BLOCKS}")

@@ -24,8 +24,10 @@ reads holds ranges of two cycles. Such rows look like any other; only the order 
 can hint at them. ``new_cycle`` marks rows whose ranges differ from the previous row's (a new
 sensor cycle reached the log); the app's cycle is 3..4 rounds long at P = 20 ms.
 
-:class:`RowFeeder` turns the good rows (no flag, new cycle) into TOF_MEASUREMENT frames for
-the core loop's model stage, so the model sees them exactly as it sees the bridge's frames.
+:class:`CycleSelector` picks one row per sensor cycle (by default only rows that the next
+round confirms, which drops the mixed ones) and :class:`RowFeeder` turns those into
+TOF_MEASUREMENT frames for the core loop's model stage, so the model sees them exactly as it
+sees the bridge's frames.
 """
 
 from __future__ import annotations
@@ -270,26 +272,80 @@ def feed_row(mcl, row: MeasurementRow) -> list:
     return mcl.on_tof(frame.tick_ms, frame.odometry.as_tuple(), frame.ranges_mm)
 
 
-class RowFeeder:
-    """Core-loop processor: good rows -> TOF_MEASUREMENT frames (for the model stage).
+class CycleSelector:
+    """Picks one row per sensor cycle from the assembler's rows.
 
-    A row is used when it has no flag and starts a new sensor cycle (``new_cycle``): a
-    repeated round of the same cycle would feed the model the same measurement twice, which
-    the firmware's GAP9 never gets. ``require_new_cycle=False`` feeds every good row.
+    ``confirm=False``: every good row that starts a new cycle (``new_cycle``). ``confirm=True``
+    (default): such a row is taken only when the next round repeats its ranges exactly, one
+    period later. A round that caught the app between two sensor reads is followed by a
+    round with the rest of the cycle, so it is never confirmed: mixed rows are dropped at the
+    cost of one period of latency (and of a cycle whose next round already shows the next
+    cycle: with P = 30 ms and an 82 ms cycle there is always a repeat in between).
     """
 
-    def __init__(self, *, require_new_cycle: bool = True) -> None:
-        self.require_new_cycle = require_new_cycle
+    def __init__(self, *, confirm: bool = True) -> None:
+        self.confirm = confirm
+        self._candidate: MeasurementRow | None = None
+        self._taken: tuple[int | None, ...] | None = None  # ranges of the last row taken
+        self.taken = 0
+        self.unconfirmed = 0  # new-cycle rows that the next round did not repeat
+        self.skipped = 0  # flagged rows and repeats
+
+    def push(self, row: MeasurementRow) -> list[MeasurementRow]:
+        if not row.ok:
+            self.skipped += 1
+            self._drop_candidate()
+            return []
+        if not self.confirm:
+            if row.new_cycle:
+                self.taken += 1
+                return [row]
+            self.skipped += 1
+            return []
+        cand = self._candidate
+        if cand is not None and cand.round == row.round - 1 and cand.ranges_mm == row.ranges_mm:
+            self._candidate = None
+            self._taken = cand.ranges_mm
+            self.taken += 1
+            self.skipped += 1  # this repeat itself
+            return [cand]
+        self._drop_candidate()
+        if row.ranges_mm != self._taken:
+            self._candidate = row
+        else:
+            self.skipped += 1
+        return []
+
+    def _drop_candidate(self) -> None:
+        if self._candidate is not None:
+            self.unconfirmed += 1
+            self._candidate = None
+
+
+class RowFeeder:
+    """Core-loop processor: one row per sensor cycle -> a TOF_MEASUREMENT frame (for the model
+    stage, which must come after this processor in the core loop).
+
+    Rows are chosen by :class:`CycleSelector` (``confirm=True`` by default): a repeated
+    round of the same cycle would feed the model the same measurement twice, which the
+    firmware's GAP9 never gets, and a mixed round would feed it two half cycles.
+    """
+
+    def __init__(self, *, confirm: bool = True) -> None:
+        self.selector = CycleSelector(confirm=confirm)
         self.fed = 0
-        self.skipped = 0
+
+    @property
+    def skipped(self) -> int:
+        return self.selector.skipped + self.selector.unconfirmed
 
     def on_message(self, msg: Decoded) -> list[Decoded]:
         row = msg.payload
         if not isinstance(row, MeasurementRow):
             return []
-        if not row.ok or (self.require_new_cycle and not row.new_cycle):
-            self.skipped += 1
-            return []
-        self.fed += 1
-        return [Decoded(msg.t_host_ns, msg.link, row.as_frame(), msg.t_device_host_ns,
-                        row.tick_ms, "nanosmcl")]  # fmt: skip
+        out = []
+        for chosen in self.selector.push(row):
+            self.fed += 1
+            out.append(Decoded(msg.t_host_ns, msg.link, chosen.as_frame(), None,
+                               chosen.tick_ms, "nanosmcl"))  # fmt: skip
+        return out

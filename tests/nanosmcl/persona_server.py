@@ -133,17 +133,26 @@ class PersonaDrone:
             self.server.service()
 
 
-def classify_rows(rows, truth) -> dict[str, int]:
-    """How many rows are intact (every sensor part from one cycle), mixed, or unknown."""
-    segments = ((0, 64), (64, 72), (72, 80), (80, 88))
-    index = [{tuple(r[a:b]): i for i, (_, r) in enumerate(truth)} for a, b in segments]
-    counts = {"intact": 0, "mixed": 0, "unknown": 0}
+def classify_rows(rows, truth, plan) -> dict[str, int]:
+    """How many rows are intact (all ranges from one sensor cycle) or mixed (blocks from
+    different cycles, or a sensor array caught between two block samples)."""
+    slices, start = [], 0
+    for spec in plan:
+        n = sum(1 for v in spec.variables if v.startswith("ToF_"))
+        if n:
+            slices.append((start, start + n))
+            start += n
+    index: list[dict[tuple, set[int]]] = []
+    for a, b in slices:
+        table: dict[tuple, set[int]] = {}
+        for i, (_, r) in enumerate(truth):
+            table.setdefault(tuple(r[a:b]), set()).add(i)
+        index.append(table)
+    counts = {"intact": 0, "mixed": 0}
     for row in rows:
-        got = [index[s].get(tuple(row.ranges_mm[a:b])) for s, (a, b) in enumerate(segments)]
-        if any(g is None for g in got):
-            counts["unknown"] += 1
-        elif len(set(got)) == 1:
-            counts["intact"] += 1
-        else:
-            counts["mixed"] += 1
+        common: set[int] | None = None
+        for (a, b), table in zip(slices, index, strict=True):
+            found = table.get(tuple(row.ranges_mm[a:b]), set())
+            common = found if common is None else common & found
+        counts["intact" if common else "mixed"] += 1
     return counts

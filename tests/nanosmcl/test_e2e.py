@@ -10,7 +10,7 @@ import pytest
 from groundstation.core import CoreLoop
 from groundstation.links.radio import RadioLink
 from groundstation.nanosmcl.logplan import log_plan
-from groundstation.nanosmcl.rows import MeasurementRow, RowAssembler
+from groundstation.nanosmcl.rows import CycleSelector, MeasurementRow, RowAssembler
 from tests.nanosmcl.persona_server import PersonaDrone, classify_rows
 
 RUN_S = 3.0
@@ -66,14 +66,21 @@ def test_log_plan_rows_against_the_persona_with_real_cflib():
     assert cycle_hz * 0.85 <= len(new) / span_s <= cycle_hz * 2.0
     # rows after the first cycle had reached all four arrays
     ok = [r for r in ok if r.tick_ms > truth[0][0] + 4 * drone.read_ms + 2 * plan[0].period_ms]
-    counts = classify_rows(ok, truth)
-    assert counts["unknown"] == 0
+    counts = classify_rows(ok, truth, plan)
     assert counts["intact"] >= 0.7 * len(ok)
     # an intact row holds exactly the ranges the sensors measured in one cycle
     truth_by_front = {r[:64]: r for _, r in truth}
     intact = [r for r in ok if tuple(r.ranges_mm[:64]) in truth_by_front
               and tuple(r.ranges_mm) == truth_by_front[tuple(r.ranges_mm[:64])]]  # fmt: skip
     assert len(intact) == counts["intact"]
+    # one row per cycle, confirmed by the next round: the app's rate, and no mixed rows
+    selector = CycleSelector()
+    chosen = [c for r in sink.rows for c in selector.push(r)]
+    chosen = [
+        r for r in chosen if r.tick_ms > truth[0][0] + 4 * drone.read_ms + 2 * plan[0].period_ms
+    ]
+    assert len(chosen) / span_s == pytest.approx(cycle_hz, rel=0.15)
+    assert classify_rows(chosen, truth, plan)["mixed"] <= 0.05 * len(chosen)
 
 
 def test_mock_drone_persona_end_to_end():

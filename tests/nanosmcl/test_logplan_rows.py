@@ -288,3 +288,27 @@ def test_rows_through_the_session_decoder_from_raw_packets():
     assert len(rows) == 4 and all(r.ok for r in rows)
     assert [r.ranges_mm for r in rows] == [_expected(k)[1] for k in range(4)]
     assert rows[-1].tick_ms == t0 + 60 + 10
+
+
+def test_cycle_selector_drops_rounds_that_caught_the_app_between_sensor_reads():
+    from groundstation.nanosmcl.rows import CycleSelector
+
+    # round 4 sees cycle 1 in the first blocks only (the app was still reading sensors),
+    # round 5 completes it; rounds 6, 7 repeat it
+    stream = []
+    for k in range(10):
+        full = _cycle_values(k // 4)
+        prev = _cycle_values(max(0, k // 4 - 1))
+        for b in range(len(PLAN)):
+            values = prev if (k == 4 and b >= 5) else full
+            tick = 1000 + 20 * k + b
+            stream.append((tick, b, _sample(b, tick, values)))
+    rows = _run(RowAssembler(PLAN), stream)
+    assert [r.new_cycle for r in rows][:6] == [True, False, False, False, True, True]
+    confirming, passing = CycleSelector(), CycleSelector(confirm=False)
+    chosen = [c for r in rows for c in confirming.push(r)]
+    assert [c.round for c in chosen] == [0, 5, 8]
+    assert confirming.unconfirmed == 1
+    assert chosen[1].ranges_mm == _expected(1)[1]
+    unconfirmed = [c for r in rows for c in passing.push(r)]
+    assert [c.round for c in unconfirmed] == [0, 4, 5, 8]  # the mixed round 4 passes
