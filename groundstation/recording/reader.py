@@ -75,7 +75,7 @@ class RecordingSummary:
 
 def _open(path: str | os.PathLike) -> io.BufferedReader:
     try:
-        return open(path, "rb")  # noqa: SIM115 (callers close)
+        return open(path, "rb")  # callers close it
     except OSError as exc:
         raise RecordingError(str(exc)) from exc
 

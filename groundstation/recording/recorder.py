@@ -138,17 +138,17 @@ class McapRecorder:
         background_flush: bool = True,
         metadata: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": None}
+        if compression not in comp:
+            raise ValueError(f"compression must be one of {sorted(comp)}")
         if isinstance(output, (str, os.PathLike)):
             self.path: Path | None = Path(output)
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+            self._file: IO[bytes] = open(self.path, "wb")  # closed in close()
             self._owns_file = True
         else:
             self.path = None
             self._file = output
             self._owns_file = False
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": None}
-        if compression not in comp:
-            raise ValueError(f"compression must be one of {sorted(comp)}")
         self._writer = Writer(
             self._file,
             chunk_size=chunk_size,
