@@ -15,10 +15,11 @@ reassembled buffers and the counters.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from dataclasses import dataclass
 
-from groundstation.messages import ConsoleLine, Decoded, OnboardPose
+from groundstation.messages import ConsoleLine, Decoded, ModelPose, OnboardPose
 from groundstation.packets import Direction, Link, RawPacket
 from protocol import nanosmcl
 from protocol.crtp import CrtpPacket
@@ -94,6 +95,56 @@ class ConsoleProcessor:
     def _derived(msg: Decoded, payload: object) -> Decoded:
         return Decoded(msg.t_host_ns, msg.link, payload, msg.t_device_host_ns, msg.tick_ms,
                        "console")  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class ConsoleDivergence:
+    """A printed onboard pose against the ground model's latest pose (metres, radians).
+
+    ``within_print`` is True when the difference is within what six printed decimals can
+    hide (the console never gives bit patterns). The model only matches when it ran on the
+    same inputs: the bridge's frames with the onboard detections fused, or the GAP9's
+    RUN_FROM_FILE build of exported headers; on log rows without detections it is expected
+    to differ.
+    """
+
+    index: int
+    dx: float
+    dy: float
+    dyaw: float
+    within_print: bool
+    model_event: str | None
+
+
+PRINT_RESOLUTION = 1.5e-6  # truncation to 6 decimals + float32 rounding of the fraction
+
+
+class ConsoleModelComparison:
+    """Core-loop processor (after the model stage): console OnboardPose vs the latest
+    ModelPose -> :class:`ConsoleDivergence`. Nothing before the model's first pose."""
+
+    def __init__(self) -> None:
+        self._model: ModelPose | None = None
+        self.compared = 0
+        self.within_print = 0
+
+    def on_message(self, msg: Decoded) -> list[Decoded]:
+        p = msg.payload
+        if isinstance(p, ModelPose):
+            self._model = p
+            return []
+        if not isinstance(p, OnboardPose) or p.source != "console" or self._model is None:
+            return []
+        m = self._model
+        dx, dy = p.x - m.x, p.y - m.y
+        dyaw = (p.yaw - m.yaw + math.pi) % (2 * math.pi) - math.pi
+        ok = all(abs(d) <= PRINT_RESOLUTION * max(1.0, abs(v))
+                 for d, v in ((dx, m.x), (dy, m.y), (dyaw, m.yaw)))  # fmt: skip
+        div = ConsoleDivergence(self.compared, dx, dy, dyaw, ok, m.event)
+        self.compared += 1
+        self.within_print += ok
+        return [Decoded(msg.t_host_ns, msg.link, div, msg.t_device_host_ns, msg.tick_ms,
+                        "console")]  # fmt: skip
 
 
 class LegacyStreamTap:
