@@ -254,6 +254,13 @@ class Geofence:
             return f"({x:.2f}, {y:.2f}) is within {m} m of an obstacle or wall"
         return None
 
+    def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        """Whether every cell the straight segment a -> b crosses is free (no margin)."""
+        length = math.hypot(b[0] - a[0], b[1] - a[1])
+        steps = max(1, int(math.ceil(length / (0.5 * float(self.map.resolution)))))
+        f = np.arange(1, steps + 1) / steps
+        return bool(np.all(self.map.is_free(a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]))))
+
     def check_path(self, a: tuple[float, float], b: tuple[float, float]) -> str | None:
         """None if the straight segment a -> b keeps clear, else why not.
 
@@ -808,8 +815,17 @@ class SteeringController:
             vx, vy = c * v.vx - s * v.vy, s * v.vx + c * v.vy
         ax, ay = odo.x + vx * self.lookahead_s, odo.y + vy * self.lookahead_s
         az = odo.z + v.vz * self.lookahead_s
+        fence = self.geofence
         mx, my = self._alignment.to_map(ax, ay)
-        return self.geofence.check(mx, my, max(az, self.geofence.z_min))
+        cx, cy = self._alignment.to_map(odo.x, odo.y)
+        if not fence.segment_free((cx, cy), (mx, my)):
+            return f"an obstacle or wall within {self.lookahead_s:.1f} s ahead"
+        why = fence.check(mx, my, max(az, fence.z_min))
+        if why is not None and fence.check(cx, cy) is not None:
+            # Already inside the margin (drift, or a corrected alignment): moving on free
+            # cells is allowed, or the drone could never be flown out again.
+            return None
+        return why
 
     def _run(self) -> None:
         period = 1.0 / self.stream_hz

@@ -414,3 +414,26 @@ def test_map_aligner_waits_for_a_converged_model(link):
     # the odometry pose (0.5, 0, yaw 0) maps onto the model's (3, 1, pi/2)
     assert a.to_map(0.5, 0.0) == pytest.approx((3.0, 1.0))
     assert a.theta == pytest.approx(math.pi / 2)
+
+
+def test_velocity_inside_the_margin_may_fly_away_from_the_wall(link, lab):
+    fence = Geofence(lab, margin_m=0.2)
+    start = _free_point(lab, fence)
+    wall = _wall_point(lab, start)
+    # 0.1 m from the wall: inside the margin; flying away (-x) must not be stopped
+    state = FakeState(x=wall[0] - start[0] - 0.1 - lab.resolution, y=0.0)
+    c = SteeringController(link.send, state, geofence=fence,
+                           alignment=Alignment.from_start_pose(*start, 0.0))  # fmt: skip
+    c.start()
+    try:
+        state.pose = (state.pose[0], 0.0, 0.5, 0.0)
+        c._mode = Mode.HOLDING  # as if it had flown there
+        assert c.velocity(-0.3, 0.0, 0.0, 0.0, for_s=0.5).accepted
+        time.sleep(0.3)
+        assert c.mode == Mode.VELOCITY and not link.of(HlGoTo)
+        # but into the wall it is stopped
+        assert c.velocity(1.0, 0.0, 0.0, 0.0, for_s=2.0).accepted
+        assert _wait(lambda: link.of(HlGoTo), timeout=2.0)
+        assert "geofence" in c.last_reason
+    finally:
+        c.close()
