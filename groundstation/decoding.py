@@ -14,6 +14,7 @@ channels decodes exactly like the live session did:
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterator
 
 from groundstation.clock import ClockModel
@@ -33,7 +34,9 @@ class SessionDecoder:
         self.clock = clock or ClockModel()
         # log service
         self._toc: dict[int, tuple[str, int]] = {}  # var id -> (group.name, type id)
-        self._pending: dict[int, list[log.LogBlockEntry]] = {}  # block id -> requested entries
+        # block id -> requests not yet answered, oldest first: cflib sends a block's CREATE and
+        # its APPENDs back to back, before the first reply arrives
+        self._pending: dict[int, deque[tuple[int, list[log.LogBlockEntry]]]] = {}
         self.layouts: dict[int, log.BlockLayout] = {}
         self._unwrap = log.Timestamp24Unwrapper()
         self.protocol_version: int | None = None
@@ -107,14 +110,22 @@ class SessionDecoder:
             return
         bid = reply.block_id
         if cmd in (log.LogCmd.CREATE_BLOCK_V2, log.LogCmd.APPEND_BLOCK_V2):
-            entries = self._pending.pop(bid, None)
+            queue = self._pending.get(bid)
+            entries = None
+            while queue:
+                req_cmd, req_entries = queue.popleft()
+                if req_cmd == cmd:
+                    entries = req_entries
+                    break
             ok = reply.result == log.LogResult.OK or (
                 cmd == log.LogCmd.CREATE_BLOCK_V2 and reply.result == log.LogResult.EEXIST
             )
             if entries is None or not ok:
+                if cmd == log.LogCmd.CREATE_BLOCK_V2 and not ok:
+                    self.layouts.pop(bid, None)
                 return
             old = (
-                self.layouts.get(bid).variables
+                self.layouts[bid].variables
                 if cmd == log.LogCmd.APPEND_BLOCK_V2 and bid in self.layouts
                 else ()
             )
@@ -141,7 +152,10 @@ class SessionDecoder:
         except DecodeError:
             return
         if isinstance(req, log.LogCreateBlock | log.LogAppendBlock):
-            self._pending[req.block_id] = list(req.entries)
+            queue = self._pending.setdefault(req.block_id, deque())
+            if isinstance(req, log.LogCreateBlock):
+                queue.clear()  # a new create starts the block over
+            queue.append((req.COMMAND, list(req.entries)))
         elif isinstance(req, log.LogReset):
             self._unwrap.reset()
         yield from ()
@@ -202,16 +216,24 @@ class SessionDecoder:
                 continue
             if isinstance(msg, streamer.TimeSyncBuffer):
                 self.clock.observe_time_sync(msg.tick_ms, msg.t_gap9_us)
-                yield Decoded(t, Link.CPX, msg, self.clock.tick_to_host_ns(msg.tick_ms),
-                              msg.tick_ms, "streamer")  # fmt: skip
+                yield Decoded(
+                    t,
+                    Link.CPX,
+                    msg,
+                    self.clock.tick_to_host_ns(msg.tick_ms),
+                    msg.tick_ms,
+                    "streamer",
+                )
             elif isinstance(msg, streamer.ImageBuffer):
                 if msg.sync_t_gap9_us:
                     self.clock.observe_time_sync(msg.sync_tick_ms, msg.sync_t_gap9_us)
-                yield Decoded(t, Link.CPX, msg, self.clock.gap9_to_host_ns(msg.t_gap9_us),
-                              via="streamer")  # fmt: skip
+                yield Decoded(
+                    t, Link.CPX, msg, self.clock.gap9_to_host_ns(msg.t_gap9_us), via="streamer"
+                )
             else:  # ResultsBuffer
-                yield Decoded(t, Link.CPX, msg, self.clock.gap9_to_host_ns(msg.t_gap9_us),
-                              via="streamer")  # fmt: skip
+                yield Decoded(
+                    t, Link.CPX, msg, self.clock.gap9_to_host_ns(msg.t_gap9_us), via="streamer"
+                )
 
     # consoles ---------------------------------------------------------------------------------
     def _serial_rx(self, pkt: RawPacket) -> Iterator[Item]:

@@ -52,8 +52,11 @@ def test_log_data_decoded_from_toc_and_create_block_seen_in_the_stream():
     out = [m for p in log_session() for m in dec.decode(p)]
     data = [m for m in out if isinstance(m, Decoded) and isinstance(m.payload, LogData)]
     assert len(data) == 2
-    assert data[0].payload.as_dict() == {"stateEstimate.x": 1.5, "stateEstimate.y": -2.0,
-                                         "radio.rssi": 40}  # fmt: skip
+    assert data[0].payload.as_dict() == {
+        "stateEstimate.x": 1.5,
+        "stateEstimate.y": -2.0,
+        "radio.rssi": 40,
+    }
     # the 24-bit stamp is unwrapped: 0xFFFFFE then 0x000008 is 10 ms later
     assert data[1].tick_ms - data[0].tick_ms == 10
 
@@ -96,8 +99,9 @@ def test_app_channel_frames_reassembled_in_any_fragment_order_and_loss_counted()
 
 
 def test_cpx_stream_split_anywhere_yields_the_same_messages_and_restart_resets():
-    image = streamer.ImageBuffer(8, 4, 1, streamer.ImageFormat.RAW_BAYER_BGGR, 7, 5_000_000, 100,
-                                 4_900_000, bytes(range(32)))  # fmt: skip
+    image = streamer.ImageBuffer(
+        8, 4, 1, streamer.ImageFormat.RAW_BAYER_BGGR, 7, 5_000_000, 100, 4_900_000, bytes(range(32))
+    )
     sync = streamer.TimeSyncBuffer(200, 5_100_000)
     wire = b"".join(cpx.encode_tcp(p) for m in (image, sync) for p in streamer.encode_message(m))
     for step in (1, 3, 7, 1000):
@@ -113,7 +117,10 @@ def test_cpx_stream_split_anywhere_yields_the_same_messages_and_restart_resets()
     dec.decode(rx(0, wire[:10], Link.CPX))
     out = dec.decode(rx(1, b"", Link.CPX)) + dec.decode(rx(2, wire, Link.CPX))
     assert [type(m.payload) for m in out if isinstance(m, Decoded)] == [
-        StreamRestart, streamer.ImageBuffer, streamer.TimeSyncBuffer]  # fmt: skip
+        StreamRestart,
+        streamer.ImageBuffer,
+        streamer.TimeSyncBuffer,
+    ]
 
 
 def test_console_lines_from_crtp_chunks_and_serial():
@@ -122,8 +129,10 @@ def test_console_lines_from_crtp_chunks_and_serial():
     out += dec.decode(rx(1, crtp(0, 0, b"0 y: 2.00\nconf")))
     out += dec.decode(RawPacket(2, Link.SERIAL, Direction.RX, b"class: chair\r\n"))
     lines = [m.payload for m in out]
-    assert lines == [ConsoleLine("crtp", "prediction x: 1.00 y: 2.00"),
-                     ConsoleLine("serial", "class: chair")]  # fmt: skip
+    assert lines == [
+        ConsoleLine("crtp", "prediction x: 1.00 y: 2.00"),
+        ConsoleLine("serial", "class: chair"),
+    ]
 
 
 class Recorder:
@@ -161,3 +170,25 @@ def test_core_loop_thread_keeps_order_survives_garbage_and_a_broken_sink():
     assert loop.sink_errors["Broken.on_message"] == 2
     status = loop.status()
     assert status["packets"]["crtp/rx"] == 9 and status["packets"]["crtp/tx"] == 1
+
+
+def test_create_and_append_sent_back_to_back_give_the_whole_layout():
+    # cflib sends CREATE (9 entries) and APPEND (the rest) before the first reply arrives
+    toc = [rx(i, toc_item(i, 2, "ToF_f_Data", f"ToF_{i}")) for i in range(12)]
+    create = bytes([6, 4]) + b"".join(struct.pack("<BH", 2, i) for i in range(9))
+    append = bytes([7, 4]) + b"".join(struct.pack("<BH", 2, i) for i in range(9, 12))
+    stream = toc + [
+        tx(20, crtp(5, 1, create)),
+        tx(21, crtp(5, 1, append)),
+        rx(22, crtp(5, 1, bytes([6, 4, 0]))),
+        rx(23, crtp(5, 1, bytes([7, 4, 0]))),
+        rx(
+            30,
+            crtp(5, 2, bytes([4]) + (99).to_bytes(3, "little") + struct.pack("<12H", *range(12))),
+        ),
+    ]
+    dec = SessionDecoder()
+    out = [m for p in stream for m in dec.decode(p)]
+    assert len(out) == 1 and isinstance(out[0].payload, LogData)
+    assert out[0].payload.as_dict()["ToF_f_Data.ToF_11"] == 11
+    assert len(dec.layouts[4].names) == 12
