@@ -56,7 +56,10 @@ class Session:
         *,
         sinks: Iterable[Sink] = (),
         processors: Iterable[Processor] = (),
+        pre_processors: Iterable[Processor] = (),
     ) -> None:
+        """``pre_processors`` run before the model (they may derive the frames it eats, e.g.
+        the Nano-SMCL row assembler), ``processors`` after it (they see its poses)."""
         self.config = config
         self.map = config.load_map()
         self.clock = ClockModel()
@@ -71,7 +74,7 @@ class Session:
             all_sinks.append(RecordingSink(self.recorder))
         all_sinks += list(sinks)
         self.model: ModelStage | None = None
-        procs: list[Processor] = []
+        procs: list[Processor] = list(pre_processors)
         if config.model is not None:
             self.model = ModelStage.create(self.map, config.model)
             procs.append(self.model)

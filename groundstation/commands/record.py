@@ -30,23 +30,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def session_config(args: argparse.Namespace, **kw) -> SessionConfig:
+def make_session(args: argparse.Namespace, *, sinks=(), processors=(), **kw) -> Session:
+    """The Session the link and firmware options ask for (shared by record and run)."""
     if not (args.uri or args.wifi or args.serial):
         raise SystemExit("give at least one link: --uri, --wifi or --serial")
     cfg = SessionConfig(uri=args.uri, wifi=args.wifi, serial=args.serial, **kw)
+    pre: list = []
+    sinks = list(sinks)
+    processors = list(processors)
     if getattr(args, "firmware", "bridge") == "nano-smcl":
-        from groundstation.nanosmcl.logplan import nano_smcl_log_blocks
+        from groundstation.nanosmcl import session_stages
 
-        cfg.log_blocks = tuple(nano_smcl_log_blocks())
+        stages = session_stages()
+        cfg.log_blocks = tuple(stages.log_blocks)
         cfg.metadata["firmware"] = {"persona": "nano-smcl"}
-    return cfg
+        pre += stages.before_model
+        processors = stages.after_model + processors
+        sinks += stages.sinks
+    return Session(cfg, sinks=sinks, processors=processors, pre_processors=pre)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise SystemExit("--duration must be positive")
-    cfg = session_config(args, output=args.output)
-    session = Session(cfg)
+    session = make_session(args, output=args.output)
     printer = StatusPrinter(lambda: StatusTracker.line(session.tracker.sample()))
     print(f"recording to {args.output} (Ctrl-C to stop)", flush=True)
     with StopSignal(args.duration) as stop:
