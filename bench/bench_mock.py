@@ -5,12 +5,13 @@ stateEstimate at 100 Hz and reading the app channel, a TCP client reading the CP
 then prints:
 
 * the TOF_MEASUREMENT schedule: frames sent vs the count the STM32 clock calls for, and
-  the lateness (host send time minus the frame's true time) at the start and the end of the
-  run, with its linear trend in ms per minute (a drifting schedule shows a trend; a sound
-  one only jitter of about one stepping period);
+  the lateness (host send time minus the frame's true time): per-minute medians at the
+  start and the end of the run and their linear trend in ms per minute (a drifting
+  schedule shows a trend; a sound one only jitter of about one stepping period);
 * the stepping thread's worst lateness;
-* RSS (VmRSS) sampled every few seconds after a warm-up, and its linear trend in KiB per
-  minute (a leak shows a steady slope).
+* RSS (VmRSS) sampled every few seconds after a warm-up, at quarters of the run, and its
+  linear trend over the second half in KiB per minute (a leak keeps a steady slope; heap
+  growth that settles does not).
 
 ``MOCK_BENCH_SECONDS`` (default 60) sets the run length; ``python -m bench.bench_mock
 --seconds 600`` runs the 10-minute check.
@@ -89,7 +90,7 @@ def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[s
             rss.append((time.monotonic() - t0, _rss_kib()))
         sched = drone.schedule
         lateness = np.array(sched.tof_lateness_s)
-        true_t = np.array(sched.tof_true_times)
+        history = np.array(sched.lateness_history)
         tof_frames = sched.tof_frames
         sim_t = drone.sim_time()
         stm32_rate = drone.sim.clocks.stm32.rate
@@ -101,28 +102,38 @@ def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[s
         scf.close_link()
         reader.join(timeout=2)
     expected = sim_t * stm32_rate * tof_rate
-    slope_ms_per_min = (
-        float(np.polyfit(true_t, lateness * 1e3, 1)[0] * 60.0) if len(true_t) > 2 else 0.0
-    )
-    head = lateness[: min(150, len(lateness))]
-    tail = lateness[-min(150, len(lateness)) :]
+    # lateness of one frame a second over the whole run; medians per minute (or per tenth
+    # of a short run) are robust to the odd slow step, their slope is the drift
+    t_hist, late_hist = history[:, 0], history[:, 1] * 1e3
+    bucket_s = 60.0 if seconds >= 300 else max(seconds / 10.0, 1.0)
+    buckets = np.floor(t_hist / bucket_s)
+    centres = np.array([t_hist[buckets == b].mean() for b in np.unique(buckets)])
+    medians = np.array([np.median(late_hist[buckets == b]) for b in np.unique(buckets)])
+    trend = float(np.polyfit(centres, medians, 1)[0] * 60.0) if len(medians) > 2 else 0.0
     rss_arr = np.array([(t, kib) for t, kib in rss if t >= warmup_s], dtype=float)
-    rss_slope = (
-        float(np.polyfit(rss_arr[:, 0], rss_arr[:, 1], 1)[0] * 60.0) if len(rss_arr) > 2 else 0.0
-    )
+    half = rss_arr[rss_arr[:, 0] >= rss_arr[-1, 0] / 2] if len(rss_arr) else rss_arr
+    rss_slope = float(np.polyfit(half[:, 0], half[:, 1], 1)[0] * 60.0) if len(half) > 2 else 0.0
+
+    def rss_at(fraction: float) -> float:
+        target = fraction * seconds
+        return float(min(rss, key=lambda s: abs(s[0] - target))[1]) if rss else 0.0
+
     return {
         "seconds": sim_t,
         "tof_frames": tof_frames,
         "tof_expected": expected,
-        "tof_late_ms_p50_start": float(np.median(head) * 1e3),
-        "tof_late_ms_p50_end": float(np.median(tail) * 1e3),
-        "tof_late_ms_p99": float(np.percentile(lateness, 99) * 1e3),
-        "tof_late_ms_max": float(lateness.max() * 1e3),
-        "tof_late_trend_ms_per_min": slope_ms_per_min,
+        "tof_late_ms_median_first_bucket": float(medians[0]),
+        "tof_late_ms_median_last_bucket": float(medians[-1]),
+        "tof_late_trend_ms_per_min": trend,
+        "tof_late_ms_p99_last_4096": float(np.percentile(lateness, 99) * 1e3),
+        "tof_late_ms_max_last_4096": float(lateness.max() * 1e3),
         "step_late_ms_max": max_step_late * 1e3,
         "rss_kib_after_warmup": float(rss_arr[0, 1]) if len(rss_arr) else 0.0,
+        "rss_kib_at_25pct": rss_at(0.25),
+        "rss_kib_at_50pct": rss_at(0.50),
+        "rss_kib_at_75pct": rss_at(0.75),
         "rss_kib_end": float(rss[-1][1]) if rss else 0.0,
-        "rss_trend_kib_per_min": rss_slope,
+        "rss_trend_second_half_kib_per_min": rss_slope,
         "cflib_log_packets_per_s": log_packets[0] / sim_t,
         "cflib_app_packets_per_s": app_packets[0] / sim_t,
         "cpx_mib": cpx_bytes[0] / 2**20,

@@ -73,6 +73,10 @@ class ScheduleStats:
     # host time minus the frame's scheduled (true) time, the last 4096 TOF frames
     tof_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
     tof_true_times: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    # (true time, lateness) of every 15th TOF frame: about one a second, 24 h at most
+    lateness_history: deque[tuple[float, float]] = field(
+        default_factory=lambda: deque(maxlen=86400)
+    )
     images: int = 0
     results: int = 0
     time_syncs: int = 0
@@ -351,9 +355,13 @@ class MockDrone:
                 tuple(int(r) for r in event.ranges_mm),
             ).encode()
             self.crtp.forward_gap9_frame(frame)
-            self.schedule.tof_frames += 1
-            self.schedule.tof_lateness_s.append(self.sim_time() - event.t)
-            self.schedule.tof_true_times.append(event.t)
+            sched = self.schedule
+            sched.tof_frames += 1
+            lateness = self.sim_time() - event.t
+            sched.tof_lateness_s.append(lateness)
+            sched.tof_true_times.append(event.t)
+            if sched.tof_frames % 15 == 0:
+                sched.lateness_history.append((event.t, lateness))
             self.tof_truth.append((event.tick_ms, event.true_pose))
             if event.results is not None:
                 self.crtp.forward_gap9_frame(results_frame(event.results).encode())

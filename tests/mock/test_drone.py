@@ -124,6 +124,8 @@ def test_high_level_takeoff_go_to_land_follows_the_commands(drone):
             abs(d["stateEstimate.x"]) < 0.05 and abs(d["stateEstimate.y"]) < 0.05 for d in hold
         )
         assert drone.supervisor_info() & 1 << 4  # isFlying
+        assert cf.supervisor.is_flying and cf.supervisor.can_fly  # cflib's supervisor reads it
+        assert not cf.supervisor.is_locked
         target = (0.6 * dx, 0.6 * dy)
         hl.go_to(target[0], target[1], 0.5, 0.0, 2.0)
         time.sleep(0.9)
