@@ -21,7 +21,6 @@ log blocks and to run the firmware's "radio silent for 1 s" logging reset.
 
 from __future__ import annotations
 
-import errno
 import logging
 import socket
 import struct
@@ -64,20 +63,19 @@ LOG_MAX_BLOCKS = 16
 LOG_MAX_OPS = 128
 LOG_MAX_PAYLOAD = 26
 LINK_SILENT_RESET_S = 1.0  # FW: radio "connected" = a packet within 1000 ms
-APP_FRAGMENT_DATA = 28
 APP_REASSEMBLY_TIMEOUT_S = 0.2
 TIMESTAMP_FORWARD_MIN_MS = 1000
 LOG_CATCH_UP_PERIODS = 8
 
-# firmware errno values used on the wire
-ENOENT = errno.ENOENT  # 2
-E2BIG = errno.E2BIG  # 7
-ENOEXEC = errno.ENOEXEC  # 8
-ENOMEM = errno.ENOMEM  # 12
-EBUSY = errno.EBUSY  # 16
-EEXIST = errno.EEXIST  # 17
-EINVAL = errno.EINVAL  # 22
-EACCES = errno.EACCES  # 13
+# the firmware's (newlib) errno values on the wire, whatever the host's errno says
+ENOENT = 2
+E2BIG = 7
+ENOEXEC = 8
+ENOMEM = 12
+EACCES = 13
+EBUSY = 16
+EEXIST = 17
+EINVAL = 22
 
 
 def header(port: int, channel: int) -> int:

@@ -202,12 +202,11 @@ def _expected_ranges(drone: MockDrone, pose) -> np.ndarray:
         sx = x + math.cos(yaw) * ox - math.sin(yaw) * oy
         sy = y + math.sin(yaw) * ox + math.cos(yaw) * oy
         heading = yaw + mount + angles[h]
-        dist = math.inf
-        for k in range(1, int(5.0 / 0.005)):
-            d = k * 0.005
-            if not drone.map.is_free(sx + d * math.cos(heading), sy + d * math.sin(heading)):
-                dist = d
-                break
+        steps = np.arange(1, int(5.0 / 0.005)) * 0.005
+        free = np.asarray(
+            drone.map.is_free(sx + steps * math.cos(heading), sy + steps * math.sin(heading))
+        )
+        dist = float(steps[np.argmin(free)]) if not free.all() else math.inf
         depth = dist * math.cos(angles[h])
         if elevation < 0:
             depth = min(depth, z / math.tan(-elevation))
