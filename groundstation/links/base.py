@@ -56,8 +56,13 @@ class Backoff:
 class StampingPusher:
     """Stamps bytes with the host clock and pushes them as RawPackets, counting them."""
 
-    def __init__(self, sink: PacketSink, link: Link, stats: LinkStats,
-                 clock: Callable[[], int] = time.monotonic_ns) -> None:  # fmt: skip
+    def __init__(
+        self,
+        sink: PacketSink,
+        link: Link,
+        stats: LinkStats,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         self._sink = sink
         self._link = link
         self._stats = stats

@@ -56,9 +56,15 @@ def _init_drivers() -> None:
 
 
 class RadioLink:
-    def __init__(self, uri: str, sink: PacketSink, *,
-                 log_blocks: Sequence[LogBlockSpec] = DEFAULT_LOG_BLOCKS,
-                 connect_timeout: float = 10.0, reconnect: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        uri: str,
+        sink: PacketSink,
+        *,
+        log_blocks: Sequence[LogBlockSpec] = DEFAULT_LOG_BLOCKS,
+        connect_timeout: float = 10.0,
+        reconnect: bool = True,
+    ) -> None:
         self.uri = uri
         self.log_blocks = tuple(log_blocks)
         self.connect_timeout = connect_timeout

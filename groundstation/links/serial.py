@@ -22,8 +22,9 @@ MAX_LINE = 4096  # a console line longer than this is cut: a runaway stream must
 
 
 class SerialLink:
-    def __init__(self, url: str, sink: PacketSink, *, baudrate: int = 115200,
-                 line_timeout: float = 0.2) -> None:  # fmt: skip
+    def __init__(
+        self, url: str, sink: PacketSink, *, baudrate: int = 115200, line_timeout: float = 0.2
+    ) -> None:
         self.url = url
         self.baudrate = baudrate
         self.line_timeout = line_timeout

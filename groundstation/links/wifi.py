@@ -46,8 +46,15 @@ def parse_host_port(text: str, default_port: int = DEFAULT_PORT) -> tuple[str, i
 
 
 class WifiLink:
-    def __init__(self, host: str, port: int, sink: PacketSink, *, idle_timeout: float = 5.0,
-                 connect_timeout: float = 2.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        sink: PacketSink,
+        *,
+        idle_timeout: float = 5.0,
+        connect_timeout: float = 2.0,
+    ) -> None:
         self.host = host
         self.port = port
         self.idle_timeout = idle_timeout
