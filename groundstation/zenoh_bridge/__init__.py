@@ -3,7 +3,7 @@
 See docs/zenoh.md for every key and payload.
 """
 
-from groundstation.zenoh_bridge.commands import ZenohCommandServer, parse_command
+from groundstation.zenoh_bridge.commands import ZenohBridge, ZenohCommandServer, parse_command
 from groundstation.zenoh_bridge.config import (
     DEFAULT_ENDPOINT,
     DEFAULT_NAME,
@@ -20,6 +20,7 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "DEFAULT_NAME",
     "KEYS",
+    "ZenohBridge",
     "ZenohCommandServer",
     "ZenohPublisher",
     "add_zenoh_arguments",

@@ -186,3 +186,85 @@ class ZenohCommandServer:
                 obj.undeclare()
             except Exception:  # noqa: BLE001
                 pass
+
+
+class ZenohBridge:
+    """Everything Zenoh-side of a live session on one zenoh session: the publisher, the
+    odometry tracker (the steering's state source), the map aligner, the steering
+    controller and the command server. For ``groundstation run``:
+
+        bridge = ZenohBridge(config_from_args(args), lambda raw: session.radio.send(raw),
+                             name=args.name, semantic_map=session.map,
+                             connected=lambda: session.radio.stats.connected)
+        session = Session(cfg, sinks=[*bridge.sinks])   # the lambda binds late
+        session.start(); bridge.start()
+        ...
+        bridge.close()      # lands if flying and waits for it: BEFORE the radio closes
+        session.stop()      # (cflib's close_link sends a zero-thrust setpoint)
+
+    The geofence is on when ``semantic_map`` is given; its alignment comes from
+    ``start_pose`` (map x, y, yaw where the drone booted) or, without one, from the model
+    once it has converged (:class:`~groundstation.steering.MapAligner`).
+    """
+
+    def __init__(self, config: zenoh.Config, send: Callable[[bytes], bool], *,
+                 name: str = "cf", connected: Callable[[], bool] | None = None,
+                 semantic_map: object | None = None,
+                 start_pose: tuple[float, float, float] | None = None,
+                 margin_m: float = 0.2, silence: str = "land",
+                 on_command: Callable[[str, str], None] | None = None) -> None:  # fmt: skip
+        from groundstation.steering import Alignment, Geofence, MapAligner, OdometryTracker
+        from groundstation.zenoh_bridge.publisher import ZenohPublisher
+
+        self.name = name
+        self.silence = silence
+        self.session = zenoh.open(config)
+        self.odometry = OdometryTracker()
+        fence = None if semantic_map is None else Geofence(semantic_map, margin_m=margin_m)
+        alignment = None if start_pose is None else Alignment.from_start_pose(*start_pose)
+        self.steering = SteeringController(send, self.odometry.latest, geofence=fence,
+                                           alignment=alignment, on_command=on_command)  # fmt: skip
+        self.aligner = (
+            MapAligner(self.steering, self.odometry.latest)
+            if fence is not None and start_pose is None
+            else None
+        )
+        self.publisher = ZenohPublisher(self.session, name, connected=connected)
+        self.commands: ZenohCommandServer | None = None
+        self._closed = False
+
+    @property
+    def sinks(self) -> list[object]:
+        """Core-loop sinks, in the order they should see each message."""
+        out: list[object] = [self.odometry]
+        if self.aligner is not None:
+            out.append(self.aligner)
+        out.append(self.publisher)
+        return out
+
+    def start(self) -> ZenohBridge:
+        self.steering.start()
+        if self.commands is None:
+            self.commands = ZenohCommandServer(self.session, self.steering, self.name,
+                                               silence=self.silence)  # fmt: skip
+        return self
+
+    def close(self, *, land: bool = True, timeout: float = 15.0) -> CommandResult | None:
+        """Stops taking commands, lands the drone if it may be flying (and waits up to
+        ``timeout`` for it), then closes the zenoh session. Returns the land result
+        (None if it did not land or was already closed)."""
+        if self._closed:
+            return None
+        self._closed = True
+        if self.commands is not None:
+            self.commands.close()
+            self.commands = None
+        result = None
+        if land:
+            result = self.steering.operator_lost("bridge stopping")
+            if result.accepted:
+                self.steering.wait_until_done(result, timeout)
+        self.steering.close()
+        self.publisher.close()
+        self.session.close()
+        return result

@@ -182,3 +182,49 @@ def test_operator_lost_lands_the_mock_and_emergency_stops_it(rig):
     # and an emergency stop latches the mock's supervisor
     assert rig.command("emergency")["accepted"]
     assert wait_for(lambda: rig.drone.supervisor_info() & (1 << 6), 2.0)
+
+
+def test_zenoh_bridge_on_a_session_flies_and_lands_on_close():
+    from groundstation.session import Session, SessionConfig
+    from groundstation.zenoh_bridge.commands import ZenohBridge
+
+    drone = MockDrone(udp_port=0, cpx_port=None, seed=4, sim_options=fast_options())
+    drone.start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session: Session | None = None
+    bridge = ZenohBridge(
+        loopback_config(listen=[endpoint]),
+        lambda raw: session is not None and session.radio is not None and session.radio.send(raw),
+        name="s1",
+        semantic_map=drone.map,
+        start_pose=(drone.true_state().x, drone.true_state().y, drone.true_state().yaw),
+        connected=lambda: bool(session and session.radio and session.radio.stats.connected),
+    )  # fmt: skip
+    client = zenoh.open(loopback_config(listen=[], connect=[endpoint]))
+    got = Collector()
+    try:
+        session = Session(SessionConfig(uri=drone.crtp_uri), sinks=bridge.sinks)
+        session.start()
+        bridge.start()
+        sub = client.declare_subscriber("cf/s1/**", got)
+        assert session.radio.wait_connected(15.0)
+        assert got.wait("cf/s1/odometry", 3, timeout=5.0)
+        assert got.wait("cf/s1/status", 1, timeout=5.0)
+        assert wait_matched(client, "cf/s1/cmd/takeoff")
+        client.put("cf/s1/cmd/takeoff", json.dumps({"height": 0.5, "duration": 1.0}))
+        assert got.wait("cf/s1/cmd/reply", 1, timeout=3.0)
+        assert got.json("cf/s1/cmd/reply")[0]["accepted"]
+        assert wait_for(lambda: drone.supervisor_info() & FLYING, 3.0)
+        time.sleep(1.2)
+        assert drone.true_state().z == pytest.approx(0.5, abs=0.05)
+        result = bridge.close()  # the run command's exit path: lands before the radio closes
+        assert result is not None and result.accepted
+        assert not drone.supervisor_info() & FLYING
+        assert drone.true_state().z < 0.05
+        sub.undeclare()
+    finally:
+        bridge.close(land=False)  # idempotent: a no-op after the close above
+        if session is not None:
+            session.stop()
+        client.close()
+        drone.stop()
