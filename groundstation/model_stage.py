@@ -32,7 +32,7 @@ import numpy as np
 
 from groundstation.messages import Decoded, HilDivergence, ModelParticles, ModelPose, OnboardPose
 from onboard_model.mcl import OnboardMcl, detection_rows_from_results
-from protocol import spi, streamer
+from protocol import spi
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,7 @@ class ModelStage:
         self.first_divergent_frame: int | None = None
         self.max_divergence_m = 0.0
         self.bit_exact_results = 0
+        self.last_pose: ModelPose | None = None  # for status lines (read from other threads)
 
     @classmethod
     def create(cls, semantic_map=None, config: ModelConfig | None = None) -> ModelStage:
@@ -91,8 +92,10 @@ class ModelStage:
                 payload.tick_ms, payload.odometry.as_tuple(), payload.ranges_mm
             )
             return self._emit(msg, events, payload.tick_ms)
-        if isinstance(payload, streamer.ResultsBuffer):
-            payload = payload.frame
+        # A RESULTS frame reaches the ground twice: on the app channel, in its place among
+        # the TOF frames (what the fuse order needs), and again on the NINA stream with the
+        # GAP9's time. Only the first is fused and compared; fusing both would apply every
+        # detection row twice.
         if isinstance(payload, spi.ResultsFrame):
             return self._results(msg, payload)
         return []
@@ -142,6 +145,7 @@ class ModelStage:
         last = preds[-1]
         self.updates += 1
         x, y, yaw = last.prediction
+        self.last_pose = ModelPose(x, y, yaw, last.kind, tick_ms)
         out = [
             Decoded(
                 msg.t_host_ns,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,9 +138,15 @@ class Session:
 class StatusTracker:
     """Counters and per-second rates for the status line and the status channel."""
 
+    RATE_WINDOW_S = 1.0
+
     def __init__(self, session: Session) -> None:
         self.session = session
-        self._prev: tuple[float, dict[str, int], int] | None = None
+        # Several readers sample (the status channel, the status line): rates are taken over
+        # the last second of snapshots, not since the previous call, or two readers a few
+        # milliseconds apart would each see a rate of zero.
+        self._history: deque[tuple[float, dict[str, int], int]] = deque(maxlen=64)
+        self._lock = threading.Lock()
 
     def link_stats(self) -> dict[str, LinkStats]:
         return {name: link.stats for name, link in self.session.links.items()}
@@ -151,12 +158,21 @@ class StatusTracker:
         images = s.loop.messages.get("ImageBuffer", 0) + s.loop.messages.get("AideckImage", 0)
         rates: dict[str, float] = {}
         img_rate = 0.0
-        if self._prev is not None:
-            t0, p0, i0 = self._prev
-            dt = max(now - t0, 1e-6)
-            rates = {k: (v - p0.get(k, 0)) / dt for k, v in packets.items()}
-            img_rate = (images - i0) / dt
-        self._prev = (now, packets, images)
+        with self._lock:
+            base = None
+            for snap in self._history:  # oldest first: the newest one a window ago
+                if now - snap[0] >= self.RATE_WINDOW_S * 0.9:
+                    base = snap
+            if base is None and self._history:
+                base = self._history[0]
+            if base is not None:
+                t0, p0, i0 = base
+                dt = max(now - t0, 1e-6)
+                rates = {k: (v - p0.get(k, 0)) / dt for k, v in packets.items()}
+                img_rate = (images - i0) / dt
+            self._history.append((now, packets, images))
+            while len(self._history) > 1 and now - self._history[1][0] >= self.RATE_WINDOW_S:
+                self._history.popleft()
         status: dict[str, object] = {
             "uptime_s": (time.monotonic_ns() - s.started_ns) / 1e9,
             "rates": rates,

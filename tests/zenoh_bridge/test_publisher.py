@@ -84,6 +84,9 @@ def test_pose_not_repeated_while_disconnected(zenoh_pair):
     try:
         assert wait_matched(bridge, "cf/d1/pose")
         pub.on_message(_msg(ModelPose(1.0, 2.0, 0.0, "init")))
+        # delivery is asynchronous (slow on a loaded machine): the fresh pose first, then
+        # four repeat periods in which nothing more may come
+        assert got.wait("cf/d1/pose", 1, timeout=5.0)
         time.sleep(0.8)
     finally:
         pub.close()
