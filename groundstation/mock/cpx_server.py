@@ -168,6 +168,28 @@ class CpxServer:
         self._wake()
         return True
 
+    def send_bytes(self, data: bytes) -> bool:
+        """Queue TCP bytes exactly as given: already framed CPX, e.g. a recording's NINA
+        stream re-emitted by :mod:`groundstation.mock.replay_drone`. No faults, no framing.
+
+        Returns False, queueing nothing, when no client is connected or the queue is full,
+        so a caller that must not lose a byte of the stream waits and tries again.
+        """
+        if not self._client_connected.is_set():
+            return False
+        with self._lock:
+            if self._queued_bytes and self._queued_bytes + len(data) > self.max_queued_bytes:
+                return False
+            self._queue.append(bytes(data))
+            self._queued_bytes += len(data)
+        self._wake()
+        return True
+
+    @property
+    def queued_bytes(self) -> int:
+        """Bytes waiting to be written to the client."""
+        return self._queued_bytes
+
     def _wake(self) -> None:
         try:
             self._wake_w.send(b"\x00")
