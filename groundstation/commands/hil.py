@@ -1,0 +1,195 @@
+"""``groundstation hil``: a recording's ToF frames into the drone's GAP9, its RESULTS against
+the ground model, bit for bit (docs/hil.md).
+
+Exit status: 0 every compared RESULTS equals the model (and at least one was compared),
+1 the drone diverged from the model, 2 an error (unreadable recording, no ToF frames, no
+connection, link lost while injecting, no RESULTS to compare).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from groundstation.commands._common import StatusPrinter, StopSignal, add_model_options
+from groundstation.hil import (
+    Comparison,
+    HilComparator,
+    HilConfig,
+    HilError,
+    HilSummary,
+    load_frames,
+    run_hil,
+)
+from groundstation.model_stage import ModelConfig
+
+EXIT_EQUAL, EXIT_DIVERGED, EXIT_ERROR = 0, 1, 2
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "hil",
+        help="inject a recording's ToF frames into the drone and compare its poses",
+        description=__doc__.splitlines()[0],
+        epilog="exit status: 0 no divergence, 1 diverged, 2 error",
+    )
+    p.add_argument("--uri", required=True, help="cflib URI of the drone (udp:// for the mock)")
+    p.add_argument(
+        "--recording", type=Path, required=True, help="a .mcap made by `groundstation record`"
+    )
+    p.add_argument(
+        "--rate", type=float, default=1.0, help="multiple of the recorded pace (default 1.0)"
+    )
+    p.add_argument("-o", "--output", type=Path, help="record the HIL session to this .mcap")
+    p.add_argument(
+        "--no-timestamps",
+        dest="timestamps",
+        action="store_false",
+        help="send only the TOF_MEASUREMENT frames (default: the TIMESTAMP frames too)",
+    )
+    p.add_argument(
+        "--connect-timeout", type=float, default=15.0, help="seconds to wait for the link"
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="RESULTS that match nothing within S seconds of the first frame are taken as "
+        "fused before the run (for a deck that ran before it; default 0: compare all)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON as well")
+    add_model_options(p, default_on=True)
+    p.set_defaults(func=run)
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Refusals that need no drone; raises SystemExit(2) with the reason."""
+    if args.rate <= 0:
+        _refuse("--rate must be positive")
+    if args.particles < 1:
+        _refuse("--particles must be at least 1")
+    if args.settle < 0:
+        _refuse("--settle must not be negative")
+    if args.connect_timeout <= 0:
+        _refuse("--connect-timeout must be positive")
+    if not args.recording.is_file():
+        _refuse(f"{args.recording}: no such recording")
+    if args.map is not None and not args.map.is_file():
+        _refuse(f"{args.map}: no such map")
+
+
+def _refuse(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(EXIT_ERROR)
+
+
+def status_line(c: HilComparator) -> str:
+    s = c.summary
+    first = s.first_divergence
+    div = "none" if first is None else f"at RESULTS {first.index} (ToF frame {first.frame_index})"
+    return (
+        f"sent {s.frames_sent} ({s.tof_sent} ToF)  results {s.results_received}  "
+        f"compared {s.compared}  equal {s.equal}  max {s.max_divergence_m:.4f} m  "
+        f"first divergence {div}"
+    )
+
+
+def _pose(p: tuple[float, float, float]) -> str:
+    return f"({p[0]:+.6f} m, {p[1]:+.6f} m, {p[2]:+.6f} rad)"
+
+
+def print_summary(s: HilSummary, out=sys.stdout) -> None:
+    print(f"profile {s.profile}, {s.particles} particles, seed {s.seed}", file=out)
+    print(
+        f"frames sent {s.frames_sent} ({s.tof_sent} TOF_MEASUREMENT), "
+        f"send failures {s.send_failures}",
+        file=out,
+    )
+    print(
+        f"RESULTS received {s.results_received}, compared {s.compared}, equal {s.equal} "
+        f"(not compared: {s.pre_hil} before HIL, {s.late} after it)",
+        file=out,
+    )
+    if s.resolved:
+        print(
+            "fuse points: " + ", ".join(f"{k} {v}" for k, v in sorted(s.resolved.items())),
+            file=out,
+        )
+    first: Comparison | None = s.first_divergence
+    if first is None:
+        print("first diverging frame: none", file=out)
+    else:
+        ob, mb = first.pose_bits()
+        print(
+            f"first diverging frame: RESULTS {first.index}, fused after ToF frame "
+            f"{first.frame_index} (tick {first.tick_ms} ms)",
+            file=out,
+        )
+        print(f"  onboard {_pose(first.onboard)} bits {' '.join(f'{b:08x}' for b in ob)}", file=out)
+        print(f"  model   {_pose(first.model)} bits {' '.join(f'{b:08x}' for b in mb)}", file=out)
+    print(f"max divergence {s.max_divergence_m:.6f} m, {s.max_divergence_rad:.6f} rad", file=out)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_args(args)
+    try:
+        frames = load_frames(args.recording)
+    except HilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    model = ModelConfig(particle_num=args.particles, seed=args.seed, profile=args.profile)
+    config = HilConfig(
+        uri=args.uri,
+        recording=args.recording,
+        rate=args.rate,
+        model=model,
+        map_path=args.map,
+        output=args.output,
+        connect_timeout_s=args.connect_timeout,
+        send_timestamps=args.timestamps,
+        settle_s=args.settle,
+    )
+    print(
+        f"{args.recording}: {frames.tof_frames} TOF_MEASUREMENT and {frames.timestamp_frames} "
+        f"TIMESTAMP frames over {frames.duration_s:.1f} s; injecting at {args.rate:g}x into "
+        f"{args.uri}",
+        flush=True,
+    )
+    printer = StatusPrinter(lambda: status_line(holder[0]) if holder else "connecting")
+    holder: list[HilComparator] = []
+
+    def progress(c: HilComparator) -> None:
+        if not holder:
+            holder.append(c)
+        printer.update()
+
+    with StopSignal() as stop:
+        try:
+            summary, _ = run_hil(config, frames, stop=stop.event, progress=progress)
+        except HilError as exc:
+            printer.done()
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+    printer.done()
+    print_summary(summary)
+    if args.json:
+        print(json.dumps(summary.as_dict()))
+    if args.output is not None:
+        print(f"wrote {args.output}")
+    if summary.diverged:
+        return EXIT_DIVERGED
+    if stop.event.is_set():
+        print(f"error: stopped ({stop.reason}) before the end", file=sys.stderr)
+        return EXIT_ERROR
+    if summary.send_failures:
+        print("error: the link was lost while injecting", file=sys.stderr)
+        return EXIT_ERROR
+    if summary.compared == 0:
+        print(
+            "error: no RESULTS to compare (is the drone's GAP9 running its MCL?)", file=sys.stderr
+        )
+        return EXIT_ERROR
+    return EXIT_EQUAL
