@@ -10,7 +10,9 @@ and routes what it emits:
 * TIMESTAMP frames -> the app channel (at most once a second) and TIME_SYNC on CPX
   (``time_sync_period_s``);
 * TOF_MEASUREMENT frames (15 Hz) and the RESULTS frame the GAP9 answered inside that
-  exchange -> the app channel, fragmented;
+  exchange -> the app channel, fragmented, the RESULTS first: the GAP9 fused it before it
+  received that TOF frame, and the ground's model (``groundstation/model_stage.py``) applies
+  the fuse where the RESULTS frame appears in the stream;
 * camera images -> CPX IMAGE buffers (streamer) or the stock AI-deck 0xBC stream;
 * RESULTS with their GAP9 time -> CPX RESULTS buffers.
 
@@ -61,6 +63,11 @@ class MockDroneConfig:
     step_s: float = 0.002
     time_sync_period_s: float = 0.1
     sim_options: dict[str, object] = field(default_factory=dict)  # passed to SimConfig
+    # "power": the GAP9 deck runs from the mock's start; "link": it boots (MCL initialised
+    # from its seed) when a ground link first connects, and until then no exchange with it
+    # reaches the ground, so a model started with the ground session sees every frame the
+    # GAP9 fused (exact HIL against a live mock)
+    gap9_boot: str = "power"
 
 
 @dataclass
@@ -147,6 +154,9 @@ class _SimVehicle:
     def inject_frame(self, frame: bytes) -> None:
         """HIL: a frame from the ground goes to the GAP9 in place of the STM32's own."""
         drone = self._drone
+        if not drone.gap9_on:  # no deck to hand it to
+            drone.schedule.rejected_frames += 1
+            return
         with drone.lock:
             accepted = drone.sim.inject_frame(frame)
         if accepted:
@@ -177,6 +187,8 @@ class MockDrone:
             raise ValueError(f"stream must be 'streamer' or 'aideck', got {config.stream!r}")
         if config.pattern is not None and config.trajectory is not None:
             raise ValueError("give a pattern or a trajectory, not both")
+        if config.gap9_boot not in ("power", "link"):
+            raise ValueError(f"gap9_boot must be 'power' or 'link', got {config.gap9_boot!r}")
         self.config = config
         self.map = _load_map(config.map_path)
         self.faults = Faults.from_spec(config.faults, seed=config.seed)
@@ -226,6 +238,7 @@ class MockDrone:
         self._t_start = 0.0
         self._last_time_sync_t = -1e9
         self._started = False
+        self._gap9_on = config.gap9_boot == "power"
 
     # lifecycle ----------------------------------------------------------------------
     def start(self) -> MockDrone:
@@ -332,9 +345,22 @@ class MockDrone:
                 log.exception("mock drone step failed")
             self.schedule.steps += 1
 
+    @property
+    def gap9_on(self) -> bool:
+        """Whether the GAP9 deck runs (always, unless ``gap9_boot="link"`` and no ground
+        link has connected yet)."""
+        return self._gap9_on
+
     def step_once(self, t: float) -> None:
         """Advance the simulation to ``t`` and send what it produced (one tick)."""
+        # Decided once per step, before the simulation moves, so that every frame the new
+        # GAP9 receives is one this step or a later one forwards.
+        boot = not self._gap9_on and self.crtp.link_connected()
         with self.lock:
+            if boot:
+                self.sim.restart_gap9()
+                self._gap9_on = True
+                log.info("GAP9 deck booted with the ground link")
             while self._clock_steps and self._clock_steps[0].t_s <= t:
                 clock_step = self._clock_steps.pop(0)
                 self.sim.step_clock(clock_step.clock, clock_step.delta_ms / 1000.0)
@@ -349,12 +375,17 @@ class MockDrone:
 
     def _route(self, event: ev.SimEvent) -> None:
         if isinstance(event, ev.TofEvent):
-            frame = TofMeasurementFrame(
-                event.tick_ms & 0xFFFFFFFF,
-                Odometry(*(float(v) for v in event.estimate)),
-                tuple(int(r) for r in event.ranges_mm),
-            ).encode()
-            self.crtp.forward_gap9_frame(frame)
+            if self._gap9_on:
+                # The RESULTS this exchange carried go down first: the GAP9 fused them after
+                # the previous TOF frame and before this one (model_stage.py, the contract).
+                if event.results is not None:
+                    self.crtp.forward_gap9_frame(results_frame(event.results).encode())
+                frame = TofMeasurementFrame(
+                    event.tick_ms & 0xFFFFFFFF,
+                    Odometry(*(float(v) for v in event.estimate)),
+                    tuple(int(r) for r in event.ranges_mm),
+                ).encode()
+                self.crtp.forward_gap9_frame(frame)
             sched = self.schedule
             sched.tof_frames += 1
             lateness = self.sim_time() - event.t
@@ -363,8 +394,8 @@ class MockDrone:
             if sched.tof_frames % 15 == 0:
                 sched.lateness_history.append((event.t, lateness))
             self.tof_truth.append((event.tick_ms, event.true_pose))
-            if event.results is not None:
-                self.crtp.forward_gap9_frame(results_frame(event.results).encode())
+        elif not self._gap9_on:
+            return  # the deck is off: no SPI exchange, no images, no CPX buffers
         elif isinstance(event, ev.TimestampEvent):
             self.crtp.forward_gap9_frame(TimestampFrame(event.tick_ms & 0xFFFFFFFF).encode())
             if (

@@ -356,6 +356,17 @@ class Simulation:
         """(success, is_recovered) of the last Recover command."""
         return self.vehicle.last_recover_result
 
+    def restart_gap9(self) -> None:
+        """The deck reboots now: a fresh GAP9 (MCL initialised from its seed, no TIMESTAMP
+        sync yet); camera results in flight and a RESULTS frame waiting for the next SPI
+        exchange are lost with it. Exposures keep their schedule (the GAP9 clock runs on).
+
+        A ground-side model created at the same moment then starts from the same state,
+        which is what exact HIL against a live drone needs."""
+        self.gap9 = Gap9(self.map, self.config.gap9)
+        self._camera_ready.clear()
+        self._results_for_stm32 = None
+
     def inject_frame(self, frame: bytes) -> bool:
         """HIL: a raw 210-byte GAP9 frame sent up by the ground reaches the GAP9 now.
 
