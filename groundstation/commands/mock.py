@@ -47,11 +47,163 @@ def register(subparsers: Any) -> None:
         help="faults, e.g. 'crtp.loss=0.05,cpx.stall=3@10' (see docs/mock.md)",
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    image = parser.add_argument_group("camera images (CPX stream)")
+    image.add_argument(
+        "--image-format",
+        choices=("bayer", "jpeg"),
+        default="bayer",
+        help="raw Bayer BGGR 10-bit in 16 (default) or JPEG",
+    )
+    image.add_argument(
+        "--image-size",
+        metavar="WxH",
+        type=_image_size,
+        default=(640, 480),
+        help="image size in pixels (default 640x480)",
+    )
+    image.add_argument(
+        "--image-rate",
+        metavar="HZ",
+        type=_non_negative,
+        default=5.0,
+        help="exposures per second of GAP9 time (default 5; 0: no images and no RESULTS)",
+    )
+    image.add_argument(
+        "--jpeg-quality", type=int, default=80, metavar="Q", help="JPEG quality 1..95 (default 80)"
+    )
+    image.add_argument(
+        "--no-render",
+        action="store_true",
+        help="detections and RESULTS only, no pixels (saves CPU; no IMAGE buffers)",
+    )
+    gap9 = parser.add_argument_group("the GAP9's onboard model")
+    gap9.add_argument(
+        "--gap9-particles", type=_positive_int, default=4096, metavar="N",
+        help="MCL particle count (default 4096)",
+    )  # fmt: skip
+    gap9.add_argument(
+        "--gap9-seed", type=int, default=13, metavar="N", help="MCL seed (default 13)"
+    )
+    gap9.add_argument(
+        "--gap9-profile",
+        choices=("intended", "deployed"),
+        default="intended",
+        help="live-path profile of the MCL (default intended)",
+    )
+    mode = gap9.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--gap9-perturb",
+        action="store_true",
+        help="run the MCL with another seed (--gap9-perturb-seed, default seed + 1): HIL diverges",
+    )
+    mode.add_argument(
+        "--gap9-no-mcl", action="store_true", help="no MCL: RESULTS carry boxes and a zero pose"
+    )
+    gap9.add_argument(
+        "--gap9-perturb-seed", type=int, default=None, metavar="N",
+        help="the seed --gap9-perturb uses",
+    )  # fmt: skip
+    gap9.add_argument(
+        "--gap9-perturb-odometry", type=float, default=0.0, metavar="M",
+        help="add M metres to x and y of the odometry the MCL sees (HIL divergence test)",
+    )  # fmt: skip
+    gap9.add_argument(
+        "--gap9-boot",
+        choices=("power", "link"),
+        default="power",
+        help="the deck runs from the start (power, default) or boots when a ground link "
+        "connects (link: exact HIL from the first frame)",
+    )
+    parser.add_argument(
+        "--truth-out",
+        metavar="FILE.csv",
+        default=None,
+        help="write the true pose at every TOF frame as CSV tick_ms,x,y,z,yaw (flushed per row)",
+    )
+    parser.add_argument(
+        "--duration", type=_non_negative, default=None, metavar="S",
+        help="stop after this many seconds",
+    )  # fmt: skip
     parser.add_argument(
         "--status-interval", type=float, default=1.0, help="seconds between status lines"
     )
     parser.set_defaults(func=run)
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH, e.g. 320x240, got {text!r}") from None
+    if not (8 <= w <= 4096 and 8 <= h <= 4096):
+        raise argparse.ArgumentTypeError(f"image size {w}x{h} out of range (8..4096)")
+    return w, h
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
+    """The :class:`~groundstation.mock.drone.MockDroneConfig` the options describe."""
+    from groundstation.mock.drone import MockDroneConfig
+    from groundstation.mock.sim.camera import CameraConfig
+    from groundstation.mock.sim.gap9 import Gap9Config
+
+    if not 1 <= args.jpeg_quality <= 95:
+        raise ValueError(f"--jpeg-quality must be 1..95, got {args.jpeg_quality}")
+    width, height = args.image_size
+    camera = CameraConfig(
+        rate_hz=args.image_rate,
+        width=width,
+        height=height,
+        image_format=args.image_format,
+        jpeg_quality=args.jpeg_quality,
+        render=not args.no_render,
+    )
+    gap9 = Gap9Config(
+        mcl=not args.gap9_no_mcl,
+        particle_num=args.gap9_particles,
+        seed=args.gap9_seed,
+        profile=args.gap9_profile,
+        perturbed=args.gap9_perturb,
+        perturb_seed=args.gap9_perturb_seed,
+        perturb_odometry_m=args.gap9_perturb_odometry,
+    )
+    return MockDroneConfig(
+        host=args.host,
+        udp_port=args.udp_port,
+        cpx_port=None if args.no_cpx else args.cpx_port,
+        map_path=args.map,
+        pattern=args.pattern,
+        trajectory=args.trajectory,
+        faults=plan if plan is not None else FaultPlan.parse(args.faults),
+        seed=args.seed,
+        stream=args.stream,
+        sim_options={"camera": camera, "gap9": gap9},
+        gap9_boot=args.gap9_boot,
+        truth_out=args.truth_out,
+    )
+
+
+def _gap9_text(drone) -> str:
+    gap9 = drone.sim.config.gap9
+    if not drone.sim.gap9.mcl_running:
+        return "GAP9 without MCL"
+    text = f"GAP9 MCL {gap9.particle_num} particles seed {gap9.effective_seed} {gap9.profile}"
+    if gap9.perturbed or gap9.perturb_odometry_m:
+        text += " (perturbed)"
+    return text + f", deck boots at {drone.config.gap9_boot}"
 
 
 def _out(line: str) -> None:
@@ -66,20 +218,10 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"groundstation mock: --faults: {exc}\n")
         return 2
     # Imported here so `groundstation --help` stays fast.
-    from groundstation.mock.drone import MockDrone, MockDroneConfig
+    from groundstation.mock.drone import MockDrone
 
-    config = MockDroneConfig(
-        host=args.host,
-        udp_port=args.udp_port,
-        cpx_port=None if args.no_cpx else args.cpx_port,
-        map_path=args.map,
-        pattern=args.pattern,
-        trajectory=args.trajectory,
-        faults=plan,
-        seed=args.seed,
-        stream=args.stream,
-    )
     try:
+        config = config_from_args(args, plan)
         drone = MockDrone(config)
     except (OSError, ValueError) as exc:
         sys.stderr.write(f"groundstation mock: {exc}\n")
@@ -95,13 +237,19 @@ def run(args: argparse.Namespace) -> int:
         try:
             drone.start()
         except OSError as exc:
-            sys.stderr.write(f"groundstation mock: cannot listen: {exc}\n")
+            sys.stderr.write(f"groundstation mock: cannot start: {exc}\n")
             return 2
         _out(f"mock drone: CRTP {drone.crtp_uri}  (cflib URI)")
         if drone.cpx_address is not None:
             host, port = drone.cpx_address
             _out(f"mock drone: CPX  tcp://{host}:{port}  ({args.stream} stream)")
         _out(f"mock drone: map {drone.map_name}  seed {args.seed}  mode {drone.mode}")
+        camera = config.sim_options["camera"]
+        images = "no pixels" if not camera.render else (
+            f"{camera.width}x{camera.height} {camera.image_format}")  # fmt: skip
+        _out(f"mock drone: camera {camera.rate_hz:g} Hz {images}; {_gap9_text(drone)}")
+        if args.truth_out:
+            _out(f"mock drone: truth -> {args.truth_out}")
         if plan.rules:
             _out(f"mock drone: faults {plan}")
         t_start = time.monotonic()

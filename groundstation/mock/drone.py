@@ -23,6 +23,7 @@ the stepping thread never interleave inside it. Tests read the truth through
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import resource
 import threading
@@ -68,6 +69,9 @@ class MockDroneConfig:
     # reaches the ground, so a model started with the ground session sees every frame the
     # GAP9 fused (exact HIL against a live mock)
     gap9_boot: str = "power"
+    # CSV ``tick_ms,x,y,z,yaw`` of the true pose at every TOF frame (what
+    # ``groundstation.evaluate.read_truth`` reads), flushed row by row
+    truth_out: str | Path | None = None
 
 
 @dataclass
@@ -165,6 +169,30 @@ class _SimVehicle:
             drone.schedule.rejected_frames += 1
 
 
+class TruthWriter:
+    """The true pose at every TOF frame as CSV ``tick_ms,x,y,z,yaw`` (m, rad), one flushed
+    row per frame, so a mock that is killed leaves a file ``evaluate`` can read."""
+
+    HEADER = "tick_ms,x,y,z,yaw\n"
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._file = open(self.path, "w", newline="")  # noqa: SIM115 - closed by close()
+        self._file.write(self.HEADER)
+        self._file.flush()
+        self.rows = 0
+
+    def write(self, tick_ms: int, pose: tuple[float, float, float, float]) -> None:
+        x, y, z, yaw = pose
+        self._file.write(f"{int(tick_ms)},{x:.6f},{y:.6f},{z:.6f},{yaw:.6f}\n")
+        self._file.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+
 def _load_map(path: str | Path | None):
     from onboard_model.map import SemanticMap
 
@@ -199,12 +227,13 @@ class MockDrone:
         except Exception as exc:
             # The "GAP9" runs the onboard model; if that cannot start, fly without MCL
             # rather than not at all (the RESULTS then carry boxes and a zero pose).
-            if "gap9" in options:
-                raise
             from groundstation.mock.sim.gap9 import Gap9Config
 
+            gap9 = options.get("gap9", Gap9Config())
+            if not isinstance(gap9, Gap9Config) or not gap9.mcl:
+                raise
             log.warning("the GAP9's MCL failed to start (%s): running without MCL", exc)
-            options["gap9"] = Gap9Config(mcl=False)
+            options["gap9"] = dataclasses.replace(gap9, mcl=False)
             self.sim = Simulation(self.map, SimConfig(**options))  # type: ignore[arg-type]
         if config.pattern is not None:
             self.sim.start_pattern(config.pattern)
@@ -239,6 +268,7 @@ class MockDrone:
         self._last_time_sync_t = -1e9
         self._started = False
         self._gap9_on = config.gap9_boot == "power"
+        self.truth_writer: TruthWriter | None = None
 
     # lifecycle ----------------------------------------------------------------------
     def start(self) -> MockDrone:
@@ -251,6 +281,14 @@ class MockDrone:
         except OSError:
             self.crtp.stop()
             raise
+        if self.config.truth_out is not None:
+            try:
+                self.truth_writer = TruthWriter(self.config.truth_out)
+            except OSError:
+                self.crtp.stop()
+                if self.cpx is not None:
+                    self.cpx.stop()
+                raise
         self._t_start = time.monotonic()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="mock-drone-step", daemon=True)
@@ -266,6 +304,8 @@ class MockDrone:
         self.crtp.stop()
         if self.cpx is not None:
             self.cpx.stop()
+        if self.truth_writer is not None:
+            self.truth_writer.close()
         self._started = False
 
     def __enter__(self) -> MockDrone:
@@ -394,6 +434,8 @@ class MockDrone:
             if sched.tof_frames % 15 == 0:
                 sched.lateness_history.append((event.t, lateness))
             self.tof_truth.append((event.tick_ms, event.true_pose))
+            if self.truth_writer is not None:
+                self.truth_writer.write(event.tick_ms, event.true_pose)
         elif not self._gap9_on:
             return  # the deck is off: no SPI exchange, no images, no CPX buffers
         elif isinstance(event, ev.TimestampEvent):
