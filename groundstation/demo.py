@@ -117,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"demo: mock drone touring the lab map for {args.duration:.0f} s, "
           "ground station `groundstation run` against it", flush=True)  # fmt: skip
-    drone = MockDrone(udp_port=0, cpx_port=0, pattern="tour", seed=args.seed)
+    # the deck boots with the ground link, as a drone switched on for the flight would: the
+    # bridge's model then sees every frame the mock's GAP9 fused, and HIL must be exact
+    drone = MockDrone(udp_port=0, cpx_port=0, pattern="tour", seed=args.seed, gap9_boot="link")
     drone.start()
     host, cpx_port = drone.cpx_address
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -184,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     # the re-run is the model alone: its HIL comparison with the recorded RESULTS was the
     # bridge's job (printed above), so its warnings would only repeat it
     logging.getLogger("groundstation.model_stage").setLevel(logging.ERROR)
+    logging.getLogger("groundstation.core").setLevel(logging.ERROR)  # its decode errors, too
     smap = SemanticMap.lab()
     traj = model_trajectory(args.output, ModelConfig(particle_num=args.particles), smap)
     result = evaluate(traj, read_truth(truth_path))
@@ -191,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     _print_evaluation(result)
     span = args.duration
     pose_rate = counts.get("pose", 0) / span if span else 0.0
+    _print_hil(run_out)
     print("zenoh: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     print(f"  model poses at the subscriber: {pose_rate:.1f}/s"
           + ("" if first_pose is None else f", the first {first_pose - t0:.1f} s after start"))  # fmt: skip
@@ -198,6 +202,22 @@ def main(argv: list[str] | None = None) -> int:
           f"CRTP {json.dumps(drone_status['crtp'])}")  # fmt: skip
     print(f"wrote {args.output}, {plot_path}, {truth_path}")
     return 0
+
+
+def _print_hil(run_out: list[str]) -> None:
+    """The bridge's live HIL comparison, from the model summary ``run`` printed."""
+    for line in run_out:
+        if line.startswith("model: "):
+            m = json.loads(line[len("model: ") :])
+            n, exact = m.get("results_frames", 0), m.get("bit_exact_results", 0)
+            first = m.get("first_divergent_frame")
+            verdict = "bit-exact on every one" if n and exact == n else (
+                f"first divergence at RESULTS {first}, max {m.get('max_divergence_m', 0):.3f} m")  # fmt: skip
+            print(
+                f"HIL: {n} onboard RESULTS compared with the ground model: {exact} bit-exact, {verdict}"
+            )
+            return
+    print("HIL: no model summary from the bridge")
 
 
 def _print_evaluation(result) -> None:
