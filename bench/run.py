@@ -1,26 +1,85 @@
 """Run every benchmark module ``bench/bench_*.py`` (each has ``main() -> None``) and print
-its numbers. Benchmarks measure; they never assert."""
+its numbers and wall time. Benchmarks measure; they never assert.
+
+    python -m bench.run                 # all, short settings (about 6-8 minutes on 2 cores)
+    python -m bench.run core bridge     # only these (``core`` or ``bench_core``)
+    python -m bench.run --long          # the figures of docs/performance.md (about 20 min)
+    python -m bench.run --list
+
+The short settings shorten the long benchmarks through their environment variables; a
+variable already set in the environment wins over both settings. ``BENCH_LONG=1`` is the
+same as ``--long``. A benchmark that fails is reported and the others still run; the exit
+status is then 1.
+"""
 
 from __future__ import annotations
 
+import argparse
 import importlib
+import os
 import pkgutil
 import sys
+import time
+import traceback
 
 import bench
 
+# variable: (short, long)
+SETTINGS: dict[str, tuple[str, str]] = {
+    "BENCH_CORE_MINUTES": ("1", "10"),  # bench_core: the replayed recording's length
+    "BENCH_BRIDGE_SECONDS": ("20", "60"),  # bench_bridge: latency window per mock mode
+    "BENCH_BRIDGE_IDLE_SECONDS": ("10", "30"),  # bench_bridge: idle CPU window per case
+    "MOCK_BENCH_SECONDS": ("30", "600"),  # bench_mock: the mock's long-run health
+}
 
-def main(argv: list[str]) -> int:
-    wanted = set(argv)
-    names = sorted(
+
+def bench_names() -> list[str]:
+    return sorted(
         m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_")
     )
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.splitlines()[0])
+    p.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    p.add_argument("--long", action="store_true", help="the long settings (docs figures)")
+    p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    args = p.parse_args(argv)
+    names = bench_names()
+    if args.list:
+        print("\n".join(names))
+        return 0
+    wanted = set(args.names)
+    unknown = {w for w in wanted if w not in names and f"bench_{w}" not in names}
+    if unknown:
+        p.error(f"unknown benchmark(s): {', '.join(sorted(unknown))} (see --list)")
+    long = args.long or os.environ.get("BENCH_LONG", "") not in ("", "0")
+    for var, (short, full) in SETTINGS.items():
+        os.environ.setdefault(var, full if long else short)
+    print(
+        f"settings ({'long' if long else 'short'}): "
+        + ", ".join(f"{var}={os.environ[var]}" for var in SETTINGS),
+        flush=True,
+    )
+    failed: list[str] = []
+    t_all = time.perf_counter()
     for name in names:
         if wanted and name.removeprefix("bench_") not in wanted and name not in wanted:
             continue
         print(f"== {name}", flush=True)
-        importlib.import_module(f"bench.{name}").main()
-    return 0
+        t = time.perf_counter()
+        try:
+            importlib.import_module(f"bench.{name}").main()
+        except Exception:  # noqa: BLE001 - one broken benchmark must not hide the others
+            traceback.print_exc()
+            failed.append(name)
+        sys.stdout.flush()
+        print(f"-- {name}: {time.perf_counter() - t:.1f} s", flush=True)
+    print(
+        f"== all: {time.perf_counter() - t_all:.1f} s"
+        + (f"; FAILED: {', '.join(failed)}" if failed else "")
+    )
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
