@@ -244,6 +244,7 @@ class HilSummary:
     max_divergence_m: float = 0.0
     max_divergence_rad: float = 0.0
     resolved: dict[str, int] = field(default_factory=dict)
+    most_hypotheses: int = 1  # fuse histories kept at once (ties resolved later)
     profile: str = "intended"
     particles: int = 0
     seed: int = 0
@@ -268,6 +269,7 @@ class HilSummary:
             "max_divergence_m": self.max_divergence_m,
             "max_divergence_rad": self.max_divergence_rad,
             "resolved": dict(self.resolved),
+            "most_hypotheses": self.most_hypotheses,
             "profile": self.profile,
             "particles": self.particles,
             "seed": self.seed,
@@ -293,14 +295,39 @@ def _comparison_dict(c: Comparison) -> dict[str, object]:
     }
 
 
+class _Hypothesis:
+    """One history of fuse points consistent with every RESULTS so far: a model stage, how
+    many injected TOF frames it has applied, and what it derived that is not out yet."""
+
+    def __init__(self, stage: ModelStage, committed: int = 0) -> None:
+        self.stage = stage
+        self.committed = committed
+        self.out: list[Decoded] = []
+        self.comparisons: list[Comparison] = []
+
+    def clone(self) -> _Hypothesis:
+        stage = copy.copy(self.stage)
+        stage.mcl = clone_mcl(self.stage.mcl)
+        twin = _Hypothesis(stage, self.committed)
+        twin.out = list(self.out)
+        twin.comparisons = list(self.comparisons)
+        return twin
+
+
 class HilComparator:
     """Feeds a :class:`ModelStage` with the frames sent up and the RESULTS that came down,
     in the GAP9's fusion order, and compares (see the module docstring for the rules).
 
     Feed it every raw CRTP packet in link order (:meth:`feed_raw`), or the frames directly
     (:meth:`on_sent`, :meth:`on_downlink`). ``emit`` receives what the model stage derives
-    (model poses, particles, :class:`HilDivergence`), e.g. to record it. Not thread-safe:
-    one thread feeds it (the core loop's).
+    (model poses, particles, :class:`~groundstation.messages.HilDivergence`), e.g. to record
+    it. Not thread-safe: one thread feeds it (the core loop's).
+
+    Without echoes, two fuse points can give the very same RESULTS pose and still differ
+    later (a frame that changed nothing the fuse reads, but whose ToF correction only runs
+    after a fuse). Every point that matches is then kept as a hypothesis, and the next
+    RESULTS decide; comparisons and derived messages come out once one history is left
+    (at most ``max_hypotheses``, the latest points preferred).
     """
 
     def __init__(
@@ -311,15 +338,18 @@ class HilComparator:
         window_s: float = 0.5,
         settle_s: float = 0.0,
         drain_s: float = 0.4,
+        max_hypotheses: int = 8,
         emit: Callable[[Decoded], None] | None = None,
         on_comparison: Callable[[Comparison], None] | None = None,
     ) -> None:
         self.config = config
-        self.stage = ModelStage.create(semantic_map, config)
-        self.stage.mcl.snapshots = False  # a long run never hashes its events
+        stage = ModelStage.create(semantic_map, config)
+        stage.mcl.snapshots = False  # a long run never hashes its events
+        self._hyps = [_Hypothesis(stage)]
         self.window_ns = round(window_s * 1e9)
         self.settle_ns = round(settle_s * 1e9)
         self.drain_ns = round(drain_s * 1e9)
+        self.max_hypotheses = max(1, max_hypotheses)
         self.emit = emit
         self.on_comparison = on_comparison
         self.summary = HilSummary(
@@ -327,7 +357,6 @@ class HilComparator:
         )
         self.comparisons: list[Comparison] = []
         self._sent: list[_Sent] = []
-        self._committed = 0  # injected TOF frames applied to the stage's model
         self._echoed = 0
         self._echo_mode = False
         self._first_sent_ns: int | None = None
@@ -337,6 +366,11 @@ class HilComparator:
         self._rx = appchannel.Reassembler()
         self.decode_errors = 0
         self.sending_done = False  # set once the last frame went up (drain_s then applies)
+
+    @property
+    def stage(self) -> ModelStage:
+        """The model stage of the preferred history."""
+        return self._hyps[0].stage
 
     # feeding --------------------------------------------------------------------------
     def feed_raw(self, pkt: RawPacket) -> None:
@@ -384,8 +418,12 @@ class HilComparator:
             self._on_results(t_ns, frame)
 
     def finish(self) -> HilSummary:
-        """End of the run: the frames no RESULTS followed are applied too."""
-        self._commit(len(self._sent))
+        """End of the run: the preferred history is taken, and the frames no RESULTS
+        followed are applied too."""
+        h = self._hyps[0]
+        self._hyps = [h]
+        self._commit(h, len(self._sent))
+        self._flush(h)
         return self.summary
 
     # internals ------------------------------------------------------------------------
@@ -398,19 +436,33 @@ class HilComparator:
                 self.summary.echoes += 1
                 return
 
-    def _tof_decoded(self, sent: _Sent) -> Decoded:
-        f = sent.frame
-        return Decoded(sent.t_ns, Link.CRTP, f, tick_ms=f.tick_ms, via="hil")
+    def _commit(self, h: _Hypothesis, upto: int) -> None:
+        while h.committed < upto:
+            sent = self._sent[h.committed]
+            f = sent.frame
+            d = Decoded(sent.t_ns, Link.CRTP, f, tick_ms=f.tick_ms, via="hil")
+            h.out += [x for x in h.stage.on_message(d) if not isinstance(x.payload, OnboardPose)]
+            h.committed += 1
 
-    def _commit(self, upto: int) -> None:
-        while self._committed < upto:
-            for d in self.stage.on_message(self._tof_decoded(self._sent[self._committed])):
-                self._emit(d)
-            self._committed += 1
-
-    def _emit(self, d: Decoded) -> None:
-        if self.emit is not None and not isinstance(d.payload, OnboardPose):
-            self.emit(d)
+    def _flush(self, h: _Hypothesis) -> None:
+        s = self.summary
+        for c in h.comparisons:
+            self.comparisons.append(c)
+            s.compared += 1
+            s.resolved[c.resolved] = s.resolved.get(c.resolved, 0) + 1
+            if c.bit_exact:
+                s.equal += 1
+            elif s.first_divergence is None:
+                s.first_divergence = c
+            s.max_divergence_m = max(s.max_divergence_m, c.distance_m)
+            s.max_divergence_rad = max(s.max_divergence_rad, abs(c.dyaw))
+            if self.on_comparison is not None:
+                self.on_comparison(c)
+        h.comparisons.clear()
+        if self.emit is not None:
+            for d in h.out:
+                self.emit(d)
+        h.out.clear()
 
     def _on_results(self, t_ns: int, frame: spi.ResultsFrame) -> None:
         s = self.summary
@@ -425,88 +477,93 @@ class HilComparator:
         ):
             s.late += 1
             return
-        onboard = (frame.pose.x, frame.pose.y, frame.pose.yaw)
-        target = tuple(map(_bits, onboard))
+        target = tuple(map(_bits, (frame.pose.x, frame.pose.y, frame.pose.yaw)))
         n = len(self._sent)
-        if self._echo_mode:
-            points = [max(self._echoed, self._committed)]
-            rule = "echo"
-        else:
-            lo = sum(1 for x in self._sent if x.t_ns < t_ns - self.window_ns)
-            lo = max(lo, self._committed, 1)
-            hi = max(n, lo)
-            points = list(range(hi, lo - 1, -1))
-            rule = "matched"
-        chosen: int | None = None
-        if rule == "echo":
-            chosen = points[0]
-        else:
-            chosen = self._search(points, frame, target)
-            if chosen is None:
-                if not self._matched_any and t_ns - self._first_sent_ns < self.settle_ns:
-                    s.pre_hil += 1
-                    return
-                chosen, rule = points[0], "nominal"
-        if chosen > n:  # no frame went up yet that the fuse could follow
-            s.pre_hil += 1
-            return
-        self._commit(chosen)
-        index = self.stage.results_seen
-        for d in self.stage.on_message(Decoded(t_ns, Link.CRTP, frame, via="hil")):
-            self._emit(d)
-        model = tuple(float(v) for v in self.stage.mcl.prediction)
-        exact = tuple(map(_bits, model)) == target
-        if exact:
+        sure = sum(1 for x in self._sent if x.t_ns < t_ns - self.window_ns)
+        matches: list[tuple[_Hypothesis, int]] = []
+        for h in self._hyps:
+            if self._echo_mode:
+                points = [max(self._echoed, h.committed)]
+            else:
+                lo = max(sure, h.committed, 1)
+                points = list(range(n, lo - 1, -1))
+            if not points or points[0] > n:
+                continue
+            rule = "echo" if self._echo_mode else "matched"
+            matches += [(h, p) for p in self._search(h, points, frame, target)]
+        if matches:
             self._matched_any = True
-        last = self._sent[chosen - 1] if chosen > 0 else None
-        c = Comparison(
-            index=index,
-            t_host_ns=t_ns,
-            fused_after=chosen,
-            frame_index=last.ordinal if last else -1,
-            tick_ms=last.frame.tick_ms if last else None,
-            onboard=onboard,  # type: ignore[arg-type]
-            model=model,  # type: ignore[arg-type]
-            bit_exact=exact,
-            dx=onboard[0] - model[0],
-            dy=onboard[1] - model[1],
-            dyaw=_wrap(onboard[2] - model[2]),
-            resolved=rule,
+            new = [self._accept(h, p, t_ns, frame, rule) for h, p in matches]
+        else:
+            if not self._matched_any and t_ns - self._first_sent_ns < self.settle_ns:
+                s.pre_hil += 1
+                return
+            h = self._hyps[0]
+            p = max(self._echoed, h.committed) if self._echo_mode else n
+            if p < 1:  # no frame went up that the fuse could follow
+                s.pre_hil += 1
+                return
+            rule = "echo" if self._echo_mode else "nominal"
+            new = [self._accept(h, p, t_ns, frame, rule)]
+        self._hyps = new[: self.max_hypotheses]
+        s.most_hypotheses = max(s.most_hypotheses, len(self._hyps))
+        if len(self._hyps) == 1:
+            self._flush(self._hyps[0])
+
+    def _accept(
+        self, parent: _Hypothesis, p: int, t_ns: int, frame: spi.ResultsFrame, rule: str
+    ) -> _Hypothesis:
+        """The history ``parent`` continued: frames up to ``p``, then the RESULTS fused."""
+        h = parent.clone()
+        self._commit(h, p)
+        index = h.stage.results_seen
+        h.out += [
+            x
+            for x in h.stage.on_message(Decoded(t_ns, Link.CRTP, frame, via="hil"))
+            if not isinstance(x.payload, OnboardPose)
+        ]
+        onboard = (frame.pose.x, frame.pose.y, frame.pose.yaw)
+        model = tuple(float(v) for v in h.stage.mcl.prediction)
+        last = self._sent[p - 1] if p > 0 else None
+        h.comparisons.append(
+            Comparison(
+                index=index,
+                t_host_ns=t_ns,
+                fused_after=p,
+                frame_index=last.ordinal if last else -1,
+                tick_ms=last.frame.tick_ms if last else None,
+                onboard=onboard,  # type: ignore[arg-type]
+                model=model,  # type: ignore[arg-type]
+                bit_exact=tuple(map(_bits, model)) == tuple(map(_bits, onboard)),
+                dx=onboard[0] - model[0],
+                dy=onboard[1] - model[1],
+                dyaw=_wrap(onboard[2] - model[2]),
+                resolved=rule,
+            )
         )
-        self.comparisons.append(c)
-        s.compared += 1
-        s.resolved[rule] = s.resolved.get(rule, 0) + 1
-        if exact:
-            s.equal += 1
-        elif s.first_divergence is None:
-            s.first_divergence = c
-        s.max_divergence_m = max(s.max_divergence_m, c.distance_m)
-        s.max_divergence_rad = max(s.max_divergence_rad, abs(c.dyaw))
-        if self.on_comparison is not None:
-            self.on_comparison(c)
+        return h
 
     def _search(
-        self, points: list[int], frame: spi.ResultsFrame, target: tuple[int, ...]
-    ) -> int | None:
-        """The fuse point among ``points`` (descending) that reproduces ``target``."""
+        self, h: _Hypothesis, points: list[int], frame: spi.ResultsFrame, target: tuple[int, ...]
+    ) -> list[int]:
+        """The fuse points among ``points`` (descending) that reproduce ``target``."""
         lo, hi = points[-1], points[0]
-        if hi > len(self._sent):
-            return None
-        self._commit(lo)
+        self._commit(h, lo)  # frames sent long enough ago were certainly applied first
         rows = detection_rows_from_results(occupied_boxes(frame.boxes), self.config.profile)
         states: dict[int, OnboardMcl] = {}
-        run = clone_mcl(self.stage.mcl)
+        run = clone_mcl(h.stage.mcl)
         states[lo] = clone_mcl(run)
         for p in range(lo + 1, hi + 1):
             f = self._sent[p - 1].frame
             run.on_tof(f.tick_ms, f.odometry.as_tuple(), f.ranges_mm)
             states[p] = clone_mcl(run)
+        found = []
         for p in points:
             test = states[p]
             test.on_detections(0.0, rows)
             if tuple(map(_bits, test.prediction)) == target:
-                return p
-        return None
+                found.append(p)
+        return found
 
 
 # --- the live run ------------------------------------------------------------------------
