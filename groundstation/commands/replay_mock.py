@@ -173,7 +173,7 @@ def run_through_mock(args: argparse.Namespace, summary: object) -> int:
     print(
         f"\nreplayed through the mock link: {s.crtp_sent} CRTP packets, "
         f"{s.cpx_bytes_sent / 1e6:.2f} MB of CPX ({s.duration_s:.1f} s of recording) in "
-        f"{s.wall_s:.2f} s = {s.speed:.1f}x real time (links up after {result.connect_s:.1f} s)",
+        f"{s.wall_s:.2f} s = {s.speed:.1f}x real time (links up after {result.connect_s:.2f} s)",
         file=sys.stderr,
     )
     problems = []
