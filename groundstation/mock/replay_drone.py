@@ -58,6 +58,7 @@ _REPLAYED = {(Port.LOGGING, LogChannel.DATA), (Port.PLATFORM, PlatformChannel.AP
 FLOW_WINDOW = 128  # CRTP packets in flight to the client at most (UDP has no backpressure)
 FLOW_WAIT_S = 0.2  # then assume the missing ones were lost and go on
 PROGRESS_PERIOD_S = 0.25
+LOG_REPLY_DELAY_S = 0.01  # see ReplayCrtpServer._log_reply
 
 
 def _port_channel(header: int) -> tuple[int, int]:
@@ -261,6 +262,14 @@ class ReplayCrtpServer(CrtpServer):
         if toc is not None:
             self._var_by_id = dict(enumerate(toc))
 
+    def _log_reply(self, command: int, block_id: int, result: int) -> None:
+        # cflib reports a sent packet (RadioLink's tx capture) only after the link has sent
+        # it, so an instant loopback reply to a block request can be captured before the
+        # request, and the ground decoder then never learns the block's layout. A radio's
+        # reply never comes that fast; keep the replay drone's as slow as a radio's.
+        time.sleep(LOG_REPLY_DELAY_S)
+        super()._log_reply(command, block_id, result)
+
     def _on_log_toc(self, data: bytes) -> None:
         if self._toc is None:
             super()._on_log_toc(data)
@@ -300,8 +309,10 @@ class ReplayStats:
     cpx_bytes_sent: int = 0
     log_unmapped: int = 0  # log packets of a block the client did not create: not sent
     cpx_lost: int = 0  # chunks re-emitted while no CPX client was connected
+    cpx_restarts: int = 0  # recorded TCP reconnects replayed as reconnects
     flow_timeouts: int = 0
     crtp_base: int = 0  # the consumer's CRTP count the replay started from
+    cpx_base: int = 0  # and its CPX byte count
     duration_s: float = 0.0  # recording time covered
     wall_s: float = 0.0
 
@@ -421,6 +432,7 @@ class ReplayDrone:
             for pkt in iter_raw_packets(self.path, None, start, log_time_order=False):
                 tracker.feed(pkt)
         base = consumer.crtp_received() if consumer is not None else 0
+        cpx_base = consumer.cpx_bytes_received() if consumer is not None else 0
         t_first: int | None = None
         t_last = 0
         wall0 = time.monotonic()
@@ -437,8 +449,14 @@ class ReplayDrone:
                     continue
             elif pkt.link == Link.CPX and pkt.data:
                 out = None
+            elif pkt.link == Link.CPX:
+                # A new TCP connection in the recording. The first is the client's own;
+                # a later one (the live link reconnected) is replayed as a reconnect.
+                if stats.cpx_chunks_sent:
+                    self._cpx_restart(consumer, cpx_base, stats, stop)
+                continue
             else:
-                continue  # answers, nulls, stream-restart markers, serial
+                continue  # answers to requests, nulls, serial
             if t_first is None:
                 t_first = pkt.t_host_ns
                 wall0 = time.monotonic()
@@ -468,6 +486,7 @@ class ReplayDrone:
         stats.duration_s = 0.0 if t_first is None else (t_last - t_first) / 1e9
         stats.wall_s = time.monotonic() - wall0
         stats.crtp_base = base
+        stats.cpx_base = cpx_base
         return stats
 
     def _crtp_out(
@@ -517,13 +536,45 @@ class ReplayDrone:
         stats.cpx_chunks_sent += 1
         stats.cpx_bytes_sent += len(data)
 
+    def _cpx_restart(
+        self,
+        consumer: ReplayConsumer | None,
+        cpx_base: int,
+        stats: ReplayStats,
+        stop: threading.Event | None,
+    ) -> None:
+        """Closes the CPX client's connection once it has everything sent so far (so the
+        partial frame it drops at the reconnect is the recorded one) and waits for it to
+        come back."""
+        cpx = self.cpx
+        if cpx is None or not cpx.client_connected:
+            return
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+            got = consumer.cpx_bytes_received() - cpx_base if consumer is not None else None
+            if cpx.queued_bytes == 0 and (got is None or got >= stats.cpx_bytes_sent):
+                break
+            time.sleep(0.002)
+        if consumer is None:
+            time.sleep(0.1)  # no way to know what the client has read: give it a moment
+        # the server closes a client while a drop window is open (and refuses accepts)
+        cpx.faults.drop_for(0.05, cpx.elapsed())
+        for want in (False, True):
+            deadline = time.monotonic() + 10.0
+            while cpx.client_connected != want and time.monotonic() < deadline:
+                if stop is not None and stop.is_set():
+                    return
+                time.sleep(0.005)
+        stats.cpx_restarts += 1
+
     def drain(self, consumer: ReplayConsumer, stats: ReplayStats, timeout: float = 5.0) -> bool:
         """Waits until the client has received what was sent (or ``timeout``)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             # Only the replay writes to the CPX client: its byte count is ours.
+            got = consumer.cpx_bytes_received() - stats.cpx_base
             cpx_done = self.cpx is None or (
-                self.cpx.queued_bytes == 0 and consumer.cpx_bytes_received() >= stats.cpx_bytes_sent
+                self.cpx.queued_bytes == 0 and got >= stats.cpx_bytes_sent
             )
             crtp_done = consumer.crtp_received() - stats.crtp_base >= stats.crtp_sent
             if cpx_done and crtp_done:

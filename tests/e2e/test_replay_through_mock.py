@@ -45,7 +45,11 @@ def recording(tmp_path_factory):
         "gap9": Gap9Config(mcl=True, particle_num=256),
         "camera": CameraConfig(image_format="jpeg", width=160, height=120),
     }
-    with MockDrone(udp_port=0, cpx_port=0, pattern="tour", sim_options=options) as drone:
+    # the NINA drops the TCP client once: the live WifiLink reconnects mid-recording
+    faults = "cpx.drop=0.3@6"
+    with MockDrone(
+        udp_port=0, cpx_port=0, pattern="tour", sim_options=options, faults=faults
+    ) as drone:
         host, port = drone.cpx_address
         digest = ReplayDigest()
         logs = LogDataSink()
@@ -67,7 +71,9 @@ def test_the_scan_finds_the_recorded_blocks_and_downlink(recording):
     assert scan.log_blocks() == DEFAULT_LOG_BLOCKS  # the mock's TOC, the default blocks
     assert scan.toc is not None  # the whole TOC was fetched (and is the mock's)
     assert scan.crtp_downlink > 1000
-    assert scan.cpx_connections == 1
+    # the first connection, then the reconnects: the link also "connects" while the NINA
+    # still refuses (accept, then close), and records each connection
+    assert scan.cpx_connections >= 2
 
 
 def test_plain_replay_gives_the_live_content_digest(recording):
@@ -87,6 +93,11 @@ def test_through_the_mock_at_full_speed_gives_the_live_stream(recording):
     core = result.final["core"]
     assert result.drained
     assert result.stats.log_unmapped == 0 and result.stats.cpx_lost == 0
+    # the recorded reconnect is replayed as one: the link reconnects, the decoder restarts
+    connections = result.scan.cpx_connections
+    assert result.stats.cpx_restarts == connections - 1
+    assert result.final["links"]["cpx"]["connects"] == connections
+    assert replayed.counts["StreamRestart"] == live.counts["StreamRestart"] == connections
     assert sum(core["decode_errors"].values()) == 0 and not core["queue_drops"]
     for kind in ("TofMeasurementFrame", "LogData", "ImageBuffer", "TimeSyncBuffer"):
         assert live.counts[kind] > 0, kind
