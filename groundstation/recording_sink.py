@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from groundstation.detector_stage import GroundDetections
 from groundstation.messages import (
     ConsoleLine,
     Decoded,
@@ -74,6 +75,11 @@ def _mount(p: np.ndarray, mount: tuple[float, float, float]) -> np.ndarray:
     )
 
 
+# The ground detector's boxes, next to the onboard ones on /cf/detections and in the same
+# coordinates (256x256 network-input pixels) so the two compare one to one.
+GROUND_DETECTIONS_TOPIC = "/cf/detections/ground"
+
+
 class RecordingSink:
     """Feeds a :class:`McapRecorder` from the core loop."""
 
@@ -114,6 +120,13 @@ class RecordingSink:
         elif isinstance(p, spi.ResultsFrame | streamer.ResultsBuffer):
             frame = p.frame if isinstance(p, streamer.ResultsBuffer) else p
             rec.write_detections(t, [self._box(b) for b in frame.boxes if any(b.as_tuple())])
+        elif isinstance(p, GroundDetections):
+            # at the image's host time: every inferred image, also those with no box
+            boxes = [
+                Box(d.x1, d.y1, d.x2, d.y2, p.class_name(d.class_id), float(d.confidence))
+                for d in p.detections
+            ]
+            rec.write_detections(t, boxes, topic=GROUND_DETECTIONS_TOPIC)
         elif isinstance(p, streamer.ImageBuffer):
             self._image(t, p)
         elif isinstance(p, aideck.AideckImage):

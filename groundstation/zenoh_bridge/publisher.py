@@ -33,6 +33,7 @@ from dataclasses import asdict, is_dataclass
 import numpy as np
 import zenoh
 
+from groundstation.detector_stage import GroundDetections
 from groundstation.messages import (
     Decoded,
     HilDivergence,
@@ -144,6 +145,8 @@ class ZenohPublisher:
             self._detections(msg, p, msg.via or "results")
         elif isinstance(p, ResultsBuffer):
             self._detections(msg, p.frame, "cpx", p.t_gap9_us)
+        elif isinstance(p, GroundDetections):
+            self._ground_detections(msg, p)
         elif isinstance(p, ImageBuffer):
             self._image(msg, p.pixels, {
                 "width": p.width, "height": p.height, "bpp": p.bpp,
@@ -291,6 +294,18 @@ class ZenohPublisher:
             })  # fmt: skip
         self._json("detections", {"t": self.t_of(msg), "source": source, "image_size": 256,
                                   "boxes": boxes, "t_gap9_us": t_gap9_us})  # fmt: skip
+
+    def _ground_detections(self, msg: Decoded, p: GroundDetections) -> None:
+        # The onboard payload's shape (box centre/size in 256-px network-input pixels), with
+        # the image's time and frame id: ground and onboard boxes compare one to one.
+        boxes = [{
+            "cx": _num(d.cx), "cy": _num(d.cy), "w": _num(d.w), "h": _num(d.h),
+            "confidence": _num(d.confidence), "class_id": int(d.class_id),
+            "class": CLASS_NAMES[d.class_id] if 0 <= d.class_id < len(CLASS_NAMES) else None,
+        } for d in p.detections]  # fmt: skip
+        self._json("detections", {"t": self.t_of(msg), "source": p.source, "image_size": 256,
+                                  "boxes": boxes, "t_gap9_us": p.t_gap9_us,
+                                  "frame_id": p.frame_id})  # fmt: skip
 
     def _image(self, msg: Decoded, data: bytes, meta: dict[str, object], jpeg: bool) -> None:
         meta = {"t": self.t_of(msg), **meta, "size": len(data)}
