@@ -104,7 +104,9 @@ def replay_through_mock(
                 )
             connect_s = time.monotonic() - t0
             consumer = SessionConsumer(session)
-            bar = _ProgressBar(progress, scan.duration_s) if progress is not None else None
+            span = scan.duration_s if end is None else min(scan.duration_s, end)
+            span -= start or 0.0
+            bar = _ProgressBar(progress, span) if progress is not None else None
             while True:
                 stats = drone.replay(
                     rate=rate,
