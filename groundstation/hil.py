@@ -32,16 +32,21 @@ then travel back inside a later SPI exchange. Two cases:
    TOF frame, up to one ToF period after the fuse; injected frames are not echoed). The
    fuse point is then known to lie in a window: after every injected TOF frame sent more
    than ``window_s`` before the RESULTS arrived, and not after a frame sent later than its
-   arrival. The comparator tries each point of that window (the latest first) on a copy of
-   the model and takes the one whose pose equals the RESULTS pose bit for bit. If none
-   does, that RESULTS diverged and the latest point is taken as nominal (the model goes on
-   from there). With float32 poses of a few thousand particles, two different histories
-   giving the very same 96 bits is not a practical concern; the report says which rule
-   resolved each comparison (``echo`` / ``matched`` / ``nominal``).
+   arrival. The comparator tries each point of that window on a copy of the model; a point
+   whose fuse gives the RESULTS pose bit for bit is a match. Several points can match
+   (frames that changed nothing the fuse reads) and still lead to different futures (a ToF
+   correction that only runs once a fuse has happened): every match is kept as a history
+   until later RESULTS decide, and a history that an earlier-point one turns into by
+   applying the frames in between is dropped (the earlier one has the same futures and
+   more). If nothing matches, that RESULTS diverged, and the latest point is taken as
+   nominal (the model goes on from there). Two different histories giving the very same
+   96 pose bits by chance is not a practical concern; the report says which rule resolved
+   each comparison (``echo`` / ``matched`` / ``nominal``).
 
 Start and end of a run: the GAP9 must start the run from its seeded initial state, with
 the first injected frame (a deck that boots into HIL with it; see docs/hil.md for the mock
-and a real drone), so the fuse of a compared RESULTS follows at least one injected frame.
+and a real drone), so the fuse of a compared RESULTS follows at least one injected frame
+(if that was a TIMESTAMP, possibly no TOF frame yet).
 RESULTS that arrive before the first frame went up are counted as ``pre_hil`` and not
 compared; so are, with ``settle_s`` > 0 (for a deck that ran before the run and may still
 have a RESULTS in flight), RESULTS that match no point and arrive within ``settle_s`` of
@@ -53,6 +58,7 @@ its own frames ``hil_timeout_s`` = 0.5 s after the last injection).
 from __future__ import annotations
 
 import copy
+import hashlib
 import logging
 import math
 import os
@@ -193,6 +199,31 @@ def clone_mcl(mcl: OnboardMcl) -> OnboardMcl:
     return twin
 
 
+# What an MCL's future depends on is everything but these: shared read-only data, hooks,
+# the resample scratch buffer (fully rewritten before it is read) and per-step diagnostics.
+_NOT_STATE = frozenset(
+    {"map", "constants", "_timer", "init_event", "snapshots", "_nxt", "_row_info"}
+)
+
+
+def mcl_fingerprint(mcl: OnboardMcl) -> bytes:
+    """A digest of a live MCL's state: equal digests, equal futures for equal inputs."""
+    h = hashlib.sha256()
+    for name in sorted(vars(mcl)):
+        if name in _NOT_STATE:
+            continue
+        value = getattr(mcl, name)
+        h.update(name.encode())
+        if isinstance(value, np.ndarray):
+            h.update(value.dtype.str.encode() + repr(value.shape).encode() + value.tobytes())
+        elif isinstance(value, tuple) and any(isinstance(v, np.ndarray) for v in value):
+            for v in value:
+                h.update(np.asarray(v).tobytes())
+        else:
+            h.update(repr(value).encode())
+    return h.digest()
+
+
 Pose3 = tuple[float, float, float]
 
 
@@ -323,11 +354,9 @@ class HilComparator:
     (model poses, particles, :class:`~groundstation.messages.HilDivergence`), e.g. to record
     it. Not thread-safe: one thread feeds it (the core loop's).
 
-    Without echoes, two fuse points can give the very same RESULTS pose and still differ
-    later (a frame that changed nothing the fuse reads, but whose ToF correction only runs
-    after a fuse). Every point that matches is then kept as a hypothesis, and the next
-    RESULTS decide; comparisons and derived messages come out once one history is left
-    (at most ``max_hypotheses``, the latest points preferred).
+    Without echoes, several fuse points can match one RESULTS (module docstring): each is
+    kept as a history, comparisons and derived messages come out once one history is left
+    (or at :meth:`finish`, the earliest-point one), at most ``max_hypotheses`` at a time.
     """
 
     def __init__(
@@ -485,7 +514,7 @@ class HilComparator:
             if self._echo_mode:
                 points = [max(self._echoed, h.committed)]
             else:
-                lo = max(sure, h.committed, 1)
+                lo = max(sure, h.committed)
                 points = list(range(n, lo - 1, -1))
             if not points or points[0] > n:
                 continue
@@ -493,22 +522,48 @@ class HilComparator:
             matches += [(h, p) for p in self._search(h, points, frame, target)]
         if matches:
             self._matched_any = True
-            new = [self._accept(h, p, t_ns, frame, rule) for h, p in matches]
+            new = self._distinct([self._accept(h, p, t_ns, frame, rule) for h, p in matches])
+            if len(new) > self.max_hypotheses:
+                log.warning(
+                    "HIL: %d fuse histories fit RESULTS %d; keeping the %d latest",
+                    len(new),
+                    self.summary.results_received - 1,
+                    self.max_hypotheses,
+                )
         else:
             if not self._matched_any and t_ns - self._first_sent_ns < self.settle_ns:
                 s.pre_hil += 1
                 return
             h = self._hyps[0]
             p = max(self._echoed, h.committed) if self._echo_mode else n
-            if p < 1:  # no frame went up that the fuse could follow
-                s.pre_hil += 1
-                return
             rule = "echo" if self._echo_mode else "nominal"
             new = [self._accept(h, p, t_ns, frame, rule)]
         self._hyps = new[: self.max_hypotheses]
         s.most_hypotheses = max(s.most_hypotheses, len(self._hyps))
         if len(self._hyps) == 1:
             self._flush(self._hyps[0])
+
+    def _distinct(self, hyps: list[_Hypothesis]) -> list[_Hypothesis]:
+        """Drops a history that another one, fused at an earlier point, turns into once it
+        has applied the frames in between: the earlier one has the same futures and more
+        (its next fuse may also come before the later point). Earliest points first."""
+        hyps = sorted(hyps, key=lambda h: h.committed)
+        top = hyps[-1].committed if hyps else 0
+        kept: list[_Hypothesis] = []
+        reach: list[dict[int, bytes]] = []  # per kept history: point -> state digest
+        for h in hyps:
+            digest = mcl_fingerprint(h.stage.mcl)
+            if any(r.get(h.committed) == digest for r in reach):
+                continue
+            kept.append(h)
+            run = clone_mcl(h.stage.mcl)
+            states = {h.committed: digest}
+            for q in range(h.committed + 1, top + 1):
+                f = self._sent[q - 1].frame
+                run.on_tof(f.tick_ms, f.odometry.as_tuple(), f.ranges_mm)
+                states[q] = mcl_fingerprint(run)
+            reach.append(states)
+        return kept
 
     def _accept(
         self, parent: _Hypothesis, p: int, t_ns: int, frame: spi.ResultsFrame, rule: str
@@ -584,19 +639,36 @@ class HilConfig:
     send_timestamps: bool = True
 
 
+@dataclass(frozen=True)
+class _Finish:
+    """Posted into the core loop: the comparator finishes there, before the recording closes."""
+
+    done: threading.Event
+
+
 class _ComparatorSink:
     """Core-loop sink: raw CRTP packets -> the comparator; its output back into the loop."""
 
     def __init__(self, comparator: HilComparator) -> None:
         self.comparator = comparator
         self.lock = threading.Lock()
+        self.finished = False
 
     def on_raw(self, pkt: RawPacket) -> None:
         with self.lock:
-            self.comparator.feed_raw(pkt)
+            if not self.finished:
+                self.comparator.feed_raw(pkt)
 
     def on_message(self, msg: Decoded) -> None:
-        pass
+        if isinstance(msg.payload, _Finish):
+            self.finish()
+            msg.payload.done.set()
+
+    def finish(self) -> None:
+        with self.lock:
+            if not self.finished:
+                self.finished = True
+                self.comparator.finish()
 
     def close(self) -> None:
         pass
@@ -658,11 +730,14 @@ def run_hil(
         t_end = time.monotonic() + config.drain_s + 0.1
         while not stop.is_set() and time.monotonic() < t_end:
             stop.wait(0.05)
+        # Finish in the loop, so that what the last histories derived is still recorded.
+        done = threading.Event()
+        session.loop.post(Decoded(time.monotonic_ns(), Link.CRTP, _Finish(done)))
+        done.wait(10.0)
     finally:
         session.stop()
-    with sink.lock:
-        summary = comparator.finish()
-    return summary, comparator
+    sink.finish()  # no-op unless the loop did not get to it
+    return comparator.summary, comparator
 
 
 def _inject(

@@ -101,7 +101,8 @@ def _pose(p: tuple[float, float, float]) -> str:
     return f"({p[0]:+.6f} m, {p[1]:+.6f} m, {p[2]:+.6f} rad)"
 
 
-def print_summary(s: HilSummary, out=sys.stdout) -> None:
+def print_summary(s: HilSummary, out=None) -> None:
+    out = out or sys.stdout  # looked up now: a captured or redirected stdout counts
     print(f"profile {s.profile}, {s.particles} particles, seed {s.seed}", file=out)
     print(
         f"frames sent {s.frames_sent} ({s.tof_sent} TOF_MEASUREMENT), "
