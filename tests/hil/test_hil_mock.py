@@ -72,6 +72,20 @@ def test_unperturbed_mock_reproduces_every_results_bit_for_bit(recording):
     assert points[-1] >= frames.tof_frames - 10
 
 
+def test_cli_exit_status_is_0_when_every_results_is_equal(recording, capsys):
+    drone, _ = hil_mock(gap9_config())
+    with drone:
+        argv = ["hil", "--uri", drone.crtp_uri, "--recording", str(recording), "--rate", "4",
+                "--particles", str(PARTICLES), "--seed", str(SEED)]  # fmt: skip
+        status = cli.main(argv)
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "first diverging frame: none" in out
+    assert "max divergence 0.000000 m, 0.000000 rad" in out
+    compared = int(out.split("compared ")[1].split(",")[0])
+    assert compared >= 8 and f"equal {compared} " in out
+
+
 def test_cli_reports_divergence_of_a_gap9_with_another_seed(recording, tmp_path, capsys):
     out = tmp_path / "hil.mcap"
     drone, deck = hil_mock(gap9_config(perturbed=True))
