@@ -17,6 +17,7 @@ from groundstation.mock.drone import MockDrone
 from groundstation.mock.replay_drone import ReplayDigest, ReplayDrone, scan_recording
 from groundstation.mock.sim.camera import CameraConfig
 from groundstation.mock.sim.gap9 import Gap9Config
+from groundstation.model_stage import ModelConfig
 from groundstation.session import Session, SessionConfig
 from protocol.log import LogData
 
@@ -117,6 +118,22 @@ def test_through_the_mock_at_the_recorded_pace(recording):
     # paced, not as fast as possible: 10 s at 4x takes at least ~2.5 s of wall time
     assert result.stats.wall_s >= 0.9 * result.stats.duration_s / 4.0
     assert replayed.hexdigest == live.hexdigest
+
+
+def test_the_model_on_the_ground_sees_the_same_inputs_through_the_mock(recording):
+    """The bit-exact model runs on the replayed stream: its poses, particles and HIL
+    comparison come out the same through the mock as in the plain replay."""
+    path, _, _ = recording
+    model = ModelConfig(particle_num=256, seed=13)
+    plain = ReplayDigest()
+    session = Session(SessionConfig(model=model), sinks=[plain])
+    replay_packets(session, path, rate=None, progress=None)
+    session.loop.stop()
+    mocked = ReplayDigest()
+    replay_through_mock(path, rate=None, sinks=[mocked], model=model)
+    assert plain.counts["ModelPose"] > 50
+    assert mocked.counts == plain.counts
+    assert mocked.hexdigest == plain.hexdigest
 
 
 def test_block_ids_are_remapped_to_the_new_clients_blocks(recording):
