@@ -99,6 +99,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="the mock's simulation seed")
     ap.add_argument("--particles", type=int, default=4096, help="model particles (default 4096)")
+    ap.add_argument(
+        "--detector",
+        choices=("onboard", "ground", "off"),
+        default="onboard",
+        help="what feeds the model's camera fuse: the mock GAP9's RESULTS (default), "
+        "PicoYOLO on the streamed images (ground; the mock then draws its objects with "
+        "textures the network detects), or nothing",
+    )
     ap.add_argument("-o", "--output", type=Path, default=Path("recordings/demo.mcap"))
     ap.add_argument("--plot", type=Path, help="default: the output with .png")
     ap.add_argument("--truth", type=Path, help="default: the output with -truth.csv")
@@ -119,7 +127,19 @@ def main(argv: list[str] | None = None) -> int:
           "ground station `groundstation run` against it", flush=True)  # fmt: skip
     # the deck boots with the ground link, as a drone switched on for the flight would: the
     # bridge's model then sees every frame the mock's GAP9 fused, and HIL must be exact
-    drone = MockDrone(udp_port=0, cpx_port=0, pattern="tour", seed=args.seed, gap9_boot="link")
+    sim_options: dict[str, object] = {}
+    if args.detector == "ground":
+        from groundstation.mock.sim.camera import CameraConfig
+
+        sim_options["camera"] = CameraConfig(object_style="patches")
+    drone = MockDrone(
+        udp_port=0,
+        cpx_port=0,
+        pattern="tour",
+        seed=args.seed,
+        gap9_boot="link",
+        sim_options=sim_options,
+    )
     drone.start()
     host, cpx_port = drone.cpx_address
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -128,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         "--uri", drone.crtp_uri, "--wifi", f"{host}:{cpx_port}",
         "-o", str(args.output), "--duration", str(args.duration),
         "--particles", str(args.particles),
-        "--zenoh-listen", endpoint, "--name", NAME,
+        "--zenoh-listen", endpoint, "--name", NAME, "--detector", args.detector,
     ]  # fmt: skip
     print("  mock:   " + f"{drone.crtp_uri} (CRTP/UDP), tcp {host}:{cpx_port} (CPX)")
     print("  bridge: " + " ".join(cmd[2:]), flush=True)
@@ -188,7 +208,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("groundstation.model_stage").setLevel(logging.ERROR)
     logging.getLogger("groundstation.core").setLevel(logging.ERROR)  # its decode errors, too
     smap = SemanticMap.lab()
-    traj = model_trajectory(args.output, ModelConfig(particle_num=args.particles), smap)
+    # re-run as the bridge ran (with --detector ground the detector runs inline on every
+    # recorded image, where the live bridge may have dropped one while busy)
+    traj = model_trajectory(
+        args.output, ModelConfig(particle_num=args.particles), smap, detector=args.detector
+    )
     result = evaluate(traj, read_truth(truth_path))
     plot(plot_path, smap, traj, read_truth(truth_path), result, title="make demo: mock lab tour")
     _print_evaluation(result)

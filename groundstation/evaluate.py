@@ -83,15 +83,31 @@ class _Collect:
 
 
 def model_trajectory(
-    path: str | Path, config: ModelConfig | None = None, semantic_map: SemanticMap | None = None
+    path: str | Path,
+    config: ModelConfig | None = None,
+    semantic_map: SemanticMap | None = None,
+    *,
+    detector: str = "onboard",
 ) -> Trajectories:
-    """Replays a recording through the model; the pose after each ToF frame."""
-    stage = ModelStage.create(semantic_map, config or ModelConfig())
+    """Replays a recording through the model; the pose after each ToF frame.
+
+    ``detector`` is what feeds the camera fuse, as ``run --detector``: the recorded RESULTS
+    boxes (``onboard``), the ground detector run inline on the recorded images (``ground``:
+    every image is inferred, where a live run may have dropped some while busy), or nothing.
+    """
+    import argparse
+
+    from groundstation.detector_stage import detector_stages
+
+    det = detector_stages(argparse.Namespace(detector=detector), synchronous=True)
+    stage = ModelStage.create(semantic_map, det.model_config(config or ModelConfig()))
     sink = _Collect()
     # processors run after sinks: the collector sees a frame, then the pose it produced
-    loop = CoreLoop([sink], SessionDecoder(), processors=[stage])
+    loop = CoreLoop([sink, *det.sinks], SessionDecoder(), processors=[stage, *det.processors])
+    det.attach(loop, stage)
     for pkt in iter_raw_packets(path, log_time_order=False):
         loop.process(pkt)
+    loop.stop()
     return Trajectories(
         np.array(sink.ticks, dtype=np.int64),
         np.array(sink.model, dtype=np.float64).reshape(-1, 3),

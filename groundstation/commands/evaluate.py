@@ -35,6 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", choices=("intended", "deployed"))
     p.add_argument("--threshold", type=float, default=0.5, help="metres (default 0.5)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument(
+        "--detector",
+        choices=("onboard", "ground", "off"),
+        help="what feeds the camera fuse in the re-run (default: as the recording's run did, "
+        "else onboard)",
+    )
     p.set_defaults(func=run)
 
 
@@ -61,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     cfg = config_from(args, meta.get("model", {}))
     smap = SemanticMap.from_npz(args.map) if args.map else SemanticMap.lab()
-    traj = model_trajectory(args.file, cfg, smap)
+    detector = args.detector or str(meta.get("run", {}).get("detector", "onboard"))
+    traj = model_trajectory(args.file, cfg, smap, detector=detector)
     result = evaluate(traj, truth, threshold=args.threshold)
     if args.plot:
         plot(args.plot, smap, traj, truth, result, title=args.file.name)

@@ -73,18 +73,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="land",
         help="when every Zenoh commander has gone quiet while flying (default land)",
     )
-    try:
-        from groundstation.detector_stage import add_detector_arguments
-    except ImportError:
-        pass
-    else:
-        add_detector_arguments(p)
+    from groundstation.detector_stage import add_detector_arguments
+
+    add_detector_arguments(p)
     p.set_defaults(func=run)
 
 
 def build(args: argparse.Namespace):
     """The session and its Zenoh bridge, wired but not started (tests and the demo use this)."""
     from groundstation.commands.record import make_session
+    from groundstation.detector_stage import detector_stages
     from groundstation.session import SessionConfig
     from groundstation.zenoh_bridge.commands import ZenohBridge
     from groundstation.zenoh_bridge.config import config_from_args
@@ -119,23 +117,22 @@ def build(args: argparse.Namespace):
         connected=connected,
         on_command=lambda cmd, outcome: log.info("command %s: %s", cmd, outcome),
     )
-    detector = getattr(args, "detector", "onboard")
     try:
+        det = detector_stages(args)
         session = make_session(
             args,
-            sinks=bridge.sinks,
+            sinks=[*bridge.sinks, *det.sinks],
+            processors=det.processors,
             output=args.output,
-            model=model_config(args),
+            model=det.model_config(model_config(args)),
             map_path=args.map,
-            metadata={"run": {"zenoh_name": args.name, "detector": detector}},
+            metadata={"run": {"zenoh_name": args.name, "detector": det.mode}},
         )
     except BaseException:
         bridge.close(land=False)
         raise
-    if detector not in (None, "onboard"):
-        from groundstation.detector_stage import attach_detector
-
-        attach_detector(session, args)
+    det.attach(session.loop, session.model)
+    session.detector = det  # type: ignore[attr-defined]  # for the status line and summary
     holder["session"] = session
     return session, bridge
 
@@ -143,6 +140,10 @@ def build(args: argparse.Namespace):
 def status_line(session: Session, bridge) -> str:
     line = StatusTracker.line(session.tracker.sample())
     line += f"  steer {bridge.steering.mode}"
+    det = getattr(session, "detector", None)
+    summary = det.summary() if det is not None else None
+    if summary:
+        line += f"  det {summary.get('inferred', 0)} inf/{summary.get('dropped', 0)} drop"
     pose = session.model.last_pose if session.model is not None else None
     if pose is not None:
         line += f"  pose ({pose.x:+.2f}, {pose.y:+.2f}, {pose.yaw:+.2f})"
@@ -175,6 +176,9 @@ def run(args: argparse.Namespace) -> int:
     if landed is not None:
         print("landed before closing the link" if landed.accepted else f"land: {landed.reason}")
     print_summary(args, final)
+    det = getattr(session, "detector", None)
+    if det is not None and det.summary():
+        print("ground detector: " + json.dumps(det.summary(), default=str))
     return 0
 
 
