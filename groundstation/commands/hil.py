@@ -60,6 +60,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="RESULTS that match nothing within S seconds of the first frame are taken as "
         "fused before the run (for a deck that ran before it; default 0: compare all)",
     )
+    p.add_argument(
+        "--window",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="a RESULTS was fused after every frame sent more than S seconds before it "
+        "arrived (default 0.5; raise it for a slow link)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON as well")
     add_model_options(p, default_on=True)
     p.set_defaults(func=run)
@@ -71,6 +79,8 @@ def check_args(args: argparse.Namespace) -> None:
         _refuse("--rate must be positive")
     if args.particles < 1:
         _refuse("--particles must be at least 1")
+    if args.window <= 0:
+        _refuse("--window must be positive")
     if args.settle < 0:
         _refuse("--settle must not be negative")
     if args.connect_timeout <= 0:
@@ -116,7 +126,9 @@ def print_summary(s: HilSummary, out=None) -> None:
     )
     if s.resolved:
         print(
-            "fuse points: " + ", ".join(f"{k} {v}" for k, v in sorted(s.resolved.items())),
+            "fuse points: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(s.resolved.items()))
+            + f" (at most {s.most_hypotheses} histories at once)",
             file=out,
         )
     first: Comparison | None = s.first_divergence
@@ -152,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
         connect_timeout_s=args.connect_timeout,
         send_timestamps=args.timestamps,
         settle_s=args.settle,
+        window_s=args.window,
     )
     print(
         f"{args.recording}: {frames.tof_frames} TOF_MEASUREMENT and {frames.timestamp_frames} "

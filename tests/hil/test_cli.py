@@ -33,6 +33,7 @@ def test_defaults_and_options(tmp_path):
     assert args.uri == URI and str(args.recording) == "r.mcap"
     assert (args.rate, args.particles, args.seed, args.profile) == (1.0, 4096, 13, "intended")
     assert args.map is None and args.output is None and args.timestamps and args.settle == 0.0
+    assert args.window == 0.5
     args = _parse("--uri", URI, "--recording", "r.mcap", "--rate", "4", "--particles", "256",
                   "--seed", "7", "--profile", "deployed", "--map", "m.npz", "-o", "o.mcap",
                   "--no-timestamps", "--settle", "0.3")  # fmt: skip
@@ -63,6 +64,7 @@ def test_a_missing_recording_is_refused(tmp_path, capsys):
         ("--rate", "0", "--rate must be positive"),
         ("--particles", "0", "--particles must be at least 1"),
         ("--settle", "-1", "--settle must not be negative"),
+        ("--window", "0", "--window must be positive"),
     ],
 )
 def test_bad_numbers_are_refused(tmp_path, capsys, option, value, message):
