@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from groundstation.commands._common import StatusPrinter, StopSignal, add_model_options
+from groundstation.commands._common import StatusPrinter, StopSignal
 from groundstation.hil import (
     Comparison,
     HilComparator,
@@ -32,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "hil",
         help="inject a recording's ToF frames into the drone and compare its poses",
-        description=__doc__.splitlines()[0],
+        description="Inject a recording's TOF_MEASUREMENT (and TIMESTAMP) frames into the "
+        "drone's GAP9 through the app channel and compare every RESULTS pose it answers with "
+        "the ground model's, bit for bit (docs/hil.md). The model options must be the GAP9's.",
         epilog="exit status: 0 no divergence, 1 diverged, 2 error",
     )
     p.add_argument("--uri", required=True, help="cflib URI of the drone (udp:// for the mock)")
@@ -69,7 +71,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "arrived (default 0.5; raise it for a slow link)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON as well")
-    add_model_options(p, default_on=True)
+    # the model's configuration: it must be the GAP9's (no --model/--no-model: hil is the model)
+    p.add_argument("--map", type=Path, help="semantic map .npz (default: the lab map)")
+    p.add_argument("--particles", type=int, default=4096, help="particle count (default 4096)")
+    p.add_argument("--seed", type=int, default=13, help="the MCL's RNG seed (default 13)")
+    p.add_argument(
+        "--profile",
+        choices=("intended", "deployed"),
+        default="intended",
+        help="live driver profile (docs/onboard-model.md)",
+    )
     p.set_defaults(func=run)
 
 
