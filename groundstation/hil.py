@@ -525,7 +525,7 @@ class HilComparator:
             new = self._distinct([self._accept(h, p, t_ns, frame, rule) for h, p in matches])
             if len(new) > self.max_hypotheses:
                 log.warning(
-                    "HIL: %d fuse histories fit RESULTS %d; keeping the %d latest",
+                    "HIL: %d fuse histories fit RESULTS %d; keeping the %d earliest",
                     len(new),
                     self.summary.results_received - 1,
                     self.max_hypotheses,
