@@ -210,7 +210,7 @@ def scan_recording(path: str | Path) -> RecordingScan:
 # --- the CRTP face ----------------------------------------------------------------------
 
 
-class _ReplayVehicle:
+class ReplayVehicle:
     """The CrtpVehicle behind the replay: nothing flies; commands are counted, not obeyed."""
 
     def __init__(self) -> None:
@@ -250,7 +250,7 @@ class ReplayCrtpServer(CrtpServer):
 
     def __init__(
         self,
-        vehicle: _ReplayVehicle,
+        vehicle: ReplayVehicle,
         *,
         toc: tuple[LogVariable, ...] | None = None,
         toc_crc: int | None = None,
@@ -343,7 +343,7 @@ class ReplayDrone:
         toc = self.scan.toc
         if toc is not None and toc == LOG_VARIABLES:
             toc = None  # the mock's own: serve it with the mock's CRC
-        self.vehicle = _ReplayVehicle()
+        self.vehicle = ReplayVehicle()
         self.crtp = ReplayCrtpServer(
             self.vehicle, toc=toc, toc_crc=self.scan.toc_crc, host=host, port=udp_port
         )
@@ -646,5 +646,6 @@ __all__ = [
     "ReplayDigest",
     "ReplayDrone",
     "ReplayStats",
+    "ReplayVehicle",
     "scan_recording",
 ]

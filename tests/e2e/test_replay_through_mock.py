@@ -12,9 +12,16 @@ import pytest
 
 from groundstation.commands.replay import replay_packets
 from groundstation.commands.replay_mock import SessionConsumer, replay_through_mock
-from groundstation.links.radio import DEFAULT_LOG_BLOCKS
+from groundstation.links.radio import DEFAULT_LOG_BLOCKS, LogBlockSpec
+from groundstation.mock.crtp_server import LOG_FLOAT, LOG_UINT16, LogVariable
 from groundstation.mock.drone import MockDrone
-from groundstation.mock.replay_drone import ReplayDigest, ReplayDrone, scan_recording
+from groundstation.mock.replay_drone import (
+    ReplayCrtpServer,
+    ReplayDigest,
+    ReplayDrone,
+    ReplayVehicle,
+    scan_recording,
+)
 from groundstation.mock.sim.camera import CameraConfig
 from groundstation.mock.sim.gap9 import Gap9Config
 from groundstation.model_stage import ModelConfig
@@ -181,3 +188,28 @@ def test_cli_through_mock_prints_the_live_content_digest(recording):
     assert out.returncode == 0, out.stderr
     assert f"content digest {live.hexdigest}" in out.stdout
     assert "replayed through the mock link" in out.stderr
+
+
+def test_a_recorded_toc_that_is_not_the_mocks_is_served():
+    """A real drone's recording has its own log TOC: the replay drone serves it, so cflib
+    finds the recorded variables and creates the recorded blocks with them."""
+    toc = (
+        LogVariable("stateEstimate", "x", LOG_FLOAT),
+        LogVariable("deck", "tofFront", LOG_UINT16),
+        LogVariable("gap9", "poseX", LOG_FLOAT),
+    )
+    with ReplayCrtpServer(ReplayVehicle(), toc=toc, toc_crc=0x5EC0DE) as server:
+        blocks = (LogBlockSpec("deck", 100, ("deck.tofFront", "gap9.poseX")),)
+        session = Session(SessionConfig(uri=server.uri, log_blocks=blocks))
+        session.start()
+        try:
+            assert session.radio.wait_connected(15)
+            deadline = time.monotonic() + 5
+            while not server.log_blocks and time.monotonic() < deadline:
+                time.sleep(0.02)
+            cf = session.radio.crazyflie
+            assert cf is not None
+            assert cf.log.toc.get_element_by_complete_name("gap9.poseX") is not None
+        finally:
+            session.stop()
+    assert list(server.log_blocks.values()) == [("deck.tofFront", "gap9.poseX")]
