@@ -47,6 +47,14 @@ def register(subparsers: Any) -> None:
         help="faults, e.g. 'crtp.loss=0.05,cpx.stall=3@10' (see docs/mock.md)",
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
+    parser.add_argument(
+        "--firmware",
+        choices=("bridge", "nano-smcl"),
+        default="bridge",
+        help="what the drone runs: our bridge app (default: GAP9 frames on the app channel, "
+        "HIL) or the published Nano-SMCL firmware (ToF arrays in the log TOC, the GAP9's "
+        "answers as console text, no app channel)",
+    )
     image = parser.add_argument_group("camera images (CPX stream)")
     image.add_argument(
         "--image-format",
@@ -87,8 +95,8 @@ def register(subparsers: Any) -> None:
     gap9.add_argument(
         "--gap9-profile",
         choices=("intended", "deployed"),
-        default="intended",
-        help="live-path profile of the MCL (default intended)",
+        default=None,
+        help="live-path profile of the MCL (default intended; deployed with --firmware nano-smcl)",
     )
     mode = gap9.add_mutually_exclusive_group()
     mode.add_argument(
@@ -125,7 +133,7 @@ def register(subparsers: Any) -> None:
         help="stop after this many seconds",
     )  # fmt: skip
     parser.add_argument(
-        "--status-interval", type=float, default=1.0, help="seconds between status lines"
+        "--status-interval", type=_positive, default=1.0, help="seconds between status lines"
     )
     parser.set_defaults(func=run)
 
@@ -147,6 +155,13 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -162,7 +177,11 @@ def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
 
     if not 1 <= args.jpeg_quality <= 95:
         raise ValueError(f"--jpeg-quality must be 1..95, got {args.jpeg_quality}")
+    from groundstation.mock.drone import nano_smcl_sim_defaults
+
     width, height = args.image_size
+    nano_smcl = args.firmware == "nano-smcl"
+    profile = args.gap9_profile or ("deployed" if nano_smcl else "intended")
     camera = CameraConfig(
         rate_hz=args.image_rate,
         width=width,
@@ -175,11 +194,14 @@ def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
         mcl=not args.gap9_no_mcl,
         particle_num=args.gap9_particles,
         seed=args.gap9_seed,
-        profile=args.gap9_profile,
+        profile=profile,
         perturbed=args.gap9_perturb,
         perturb_seed=args.gap9_perturb_seed,
         perturb_odometry_m=args.gap9_perturb_odometry,
     )
+    sim_options: dict[str, object] = {"camera": camera, "gap9": gap9}
+    if nano_smcl:  # the app's cycle and degrees in the frame
+        sim_options.update(nano_smcl_sim_defaults(sim_options))
     return MockDroneConfig(
         host=args.host,
         udp_port=args.udp_port,
@@ -190,9 +212,10 @@ def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
         faults=plan if plan is not None else FaultPlan.parse(args.faults),
         seed=args.seed,
         stream=args.stream,
-        sim_options={"camera": camera, "gap9": gap9},
+        sim_options=sim_options,
         gap9_boot=args.gap9_boot,
         truth_out=args.truth_out,
+        firmware=args.firmware,
     )
 
 
@@ -244,6 +267,11 @@ def run(args: argparse.Namespace) -> int:
             host, port = drone.cpx_address
             _out(f"mock drone: CPX  tcp://{host}:{port}  ({args.stream} stream)")
         _out(f"mock drone: map {drone.map_name}  seed {args.seed}  mode {drone.mode}")
+        if drone.firmware == "nano-smcl":
+            _out(
+                "mock drone: firmware nano-smcl (published, unmodified): ToF arrays in the log, "
+                "console text, no app channel"
+            )
         camera = config.sim_options["camera"]
         images = "no pixels" if not camera.render else (
             f"{camera.width}x{camera.height} {camera.image_format}")  # fmt: skip
@@ -253,12 +281,18 @@ def run(args: argparse.Namespace) -> int:
         if plan.rules:
             _out(f"mock drone: faults {plan}")
         t_start = time.monotonic()
+        next_status = t_start + args.status_interval
+        end = None if args.duration is None else t_start + args.duration
         while not stop.is_set():
-            stop.wait(args.status_interval)
-            if stop.is_set():
+            now = time.monotonic()
+            wake = next_status if end is None else min(next_status, end)
+            if stop.wait(max(0.0, wake - now)):
                 break
-            _out(drone.status_line())
-            if args.duration is not None and time.monotonic() - t_start >= args.duration:
+            now = time.monotonic()
+            if now >= next_status:
+                _out(drone.status_line())
+                next_status += args.status_interval
+            if end is not None and now >= end:
                 break
     finally:
         drone.stop()

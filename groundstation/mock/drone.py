@@ -24,28 +24,44 @@ the stepping thread never interleave inside it. Tests read the truth through
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import logging
 import resource
+import struct
 import threading
 import time
+import zlib
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from groundstation.mock.cpx_server import CpxServer
-from groundstation.mock.crtp_server import LOG_VARIABLES, CrtpServer
+from groundstation.mock.crtp_server import (
+    LOG_MAX_BLOCKS,
+    LOG_MAX_OPS,
+    LOG_VARIABLES,
+    PORT_CONSOLE,
+    PORT_LOG,
+    CrtpServer,
+    LogVariable,
+)
 from groundstation.mock.faults import ClockStep, FaultPlan, Faults
 from groundstation.mock.sim import commands as cmd
 from groundstation.mock.sim import events as ev
 from protocol import aideck, streamer
 from protocol.cpx import CpxFunction, CpxPacket, CpxTarget
+from protocol.log import LogTocInfo, LogTocItem, LogTocOutOfRange
 from protocol.spi import Box, Odometry, Pose, ResultsFrame, TimestampFrame, TofMeasurementFrame
 
 log = logging.getLogger(__name__)
 
 # wire values that are not part of the simulation's state
 RADIO_RSSI_DBM = 40  # radio.rssi is the RSSI as a positive number (-40 dBm: a close link)
+
+FIRMWARES = ("bridge", "nano-smcl")
+# the published Nano-SMCL app's cycle (test_tof.c): vTaskDelay(70 ms), then four sensor reads
+NANO_SMCL_APP_DELAY_MS = 70
 
 
 @dataclass
@@ -72,6 +88,11 @@ class MockDroneConfig:
     # CSV ``tick_ms,x,y,z,yaw`` of the true pose at every TOF frame (what
     # ``groundstation.evaluate.read_truth`` reads), flushed row by row
     truth_out: str | Path | None = None
+    # what the drone runs: "bridge" (our app: every GAP9 frame on the app channel, HIL
+    # injection) or "nano-smcl" (the published firmware, unmodified: the ToF arrays in the
+    # log TOC, the GAP9's answers as console text, nothing on the app channel)
+    firmware: str = "bridge"
+    nano_smcl_read_ms: int = 3  # one sensor read of the app's cycle (nano-smcl only)
 
 
 @dataclass
@@ -93,6 +114,7 @@ class ScheduleStats:
     time_syncs: int = 0
     injected_frames: int = 0
     rejected_frames: int = 0
+    console_results: int = 0  # RESULTS printed on the console (nano-smcl)
 
 
 class _SimVehicle:
@@ -108,6 +130,7 @@ class _SimVehicle:
     def log_values(self) -> Mapping[str, float]:
         drone = self._drone
         with drone.lock:
+            tick = drone.sim.stm32_tick_ms()
             est = drone.sim.state_estimate()
             info = drone.sim.supervisor_info
             vbat = drone.sim.vbat
@@ -130,6 +153,10 @@ class _SimVehicle:
                 "range.zrange": max(0.0, z_true * 1000.0),
             }
         )
+        persona = drone.persona
+        if persona is not None:
+            with drone.lock:
+                values.update(persona.log_values(tick))
         return values
 
     def apply(self, command: cmd.Command) -> int:
@@ -158,7 +185,7 @@ class _SimVehicle:
     def inject_frame(self, frame: bytes) -> None:
         """HIL: a frame from the ground goes to the GAP9 in place of the STM32's own."""
         drone = self._drone
-        if not drone.gap9_on:  # no deck to hand it to
+        if not drone.gap9_on or drone.persona is not None:  # no deck, or no bridge app
             drone.schedule.rejected_frames += 1
             return
         with drone.lock:
@@ -167,6 +194,42 @@ class _SimVehicle:
             drone.schedule.injected_frames += 1
         else:
             drone.schedule.rejected_frames += 1
+
+
+class _TocCrtpServer(CrtpServer):
+    """The mock's CRTP server serving a longer log TOC (a firmware persona's variables)."""
+
+    def __init__(self, vehicle: _SimVehicle, toc: tuple[LogVariable, ...], **kw: object) -> None:
+        super().__init__(vehicle, **kw)  # type: ignore[arg-type]
+        self.toc = toc
+        # CrtpServer looks variables up here when it parses log block operations.
+        self._var_by_id = dict(enumerate(toc))
+        # cflib caches TOCs by CRC alone: this TOC must not share the stock one's
+        self.toc_crc = zlib.crc32(
+            b"".join(bytes([v.type_id]) + v.full_name.encode() + b"\0" for v in toc)
+        )
+
+    def _on_log_toc(self, data: bytes) -> None:
+        command = data[0]
+        if command == 0x03:  # GET_INFO_V2
+            info = LogTocInfo(len(self.toc), self.toc_crc, LOG_MAX_BLOCKS, LOG_MAX_OPS)
+            self.send(PORT_LOG, 0, info.encode())
+        elif command == 0x02 and len(data) >= 3:  # GET_ITEM_V2
+            (ident,) = struct.unpack_from("<H", data, 1)
+            var = self._var_by_id.get(ident)
+            if var is None:
+                self.send(PORT_LOG, 0, LogTocOutOfRange().encode())
+            else:
+                self.send(PORT_LOG, 0, LogTocItem(ident, var.type_id, var.group, var.name).encode())
+
+
+def _crtp_server(vehicle: _SimVehicle, toc: tuple[LogVariable, ...], **kw: object) -> CrtpServer:
+    """A CRTP server with the given log TOC (the stock server when it is the stock TOC)."""
+    if toc == LOG_VARIABLES:
+        return CrtpServer(vehicle, **kw)  # type: ignore[arg-type]
+    if "log_variables" in inspect.signature(CrtpServer).parameters:  # a public hook
+        return CrtpServer(vehicle, log_variables=toc, **kw)  # type: ignore[arg-type]
+    return _TocCrtpServer(vehicle, toc, **kw)
 
 
 class TruthWriter:
@@ -217,11 +280,22 @@ class MockDrone:
             raise ValueError("give a pattern or a trajectory, not both")
         if config.gap9_boot not in ("power", "link"):
             raise ValueError(f"gap9_boot must be 'power' or 'link', got {config.gap9_boot!r}")
+        if config.firmware not in FIRMWARES:
+            raise ValueError(f"firmware must be one of {FIRMWARES}, got {config.firmware!r}")
         self.config = config
         self.map = _load_map(config.map_path)
         self.faults = Faults.from_spec(config.faults, seed=config.seed)
         options = dict(config.sim_options)
         options.setdefault("seed", config.seed)
+        self.persona = None
+        toc = LOG_VARIABLES
+        if config.firmware == "nano-smcl":
+            from groundstation.nanosmcl.persona import NanoSmclPersona
+
+            self.persona = NanoSmclPersona(read_ms=config.nano_smcl_read_ms)
+            toc = LOG_VARIABLES + NanoSmclPersona.log_variables()
+            options.update(nano_smcl_sim_defaults(options, config.nano_smcl_read_ms))
+        self._persona_last_tick: int | None = None
         try:
             self.sim = Simulation(self.map, SimConfig(**options))  # type: ignore[arg-type]
         except Exception as exc:
@@ -243,10 +317,13 @@ class MockDrone:
         self.schedule = ScheduleStats()
         # (STM32 tick, true pose x, y, z, yaw) of the last TOF frames, for tests
         self.tof_truth: deque[tuple[int, tuple[float, float, float, float]]] = deque(maxlen=512)
+        # (STM32 tick, RESULTS event) of the last RESULTS an SPI exchange carried, for tests
+        self.results_truth: deque[tuple[int, ev.ResultsEvent]] = deque(maxlen=512)
         self.commands_applied = 0
         self._clock_steps: list[ClockStep] = list(self.faults.clock_steps)
-        self.crtp = CrtpServer(
+        self.crtp = _crtp_server(
             _SimVehicle(self),
+            toc,
             host=config.host,
             port=config.udp_port,
             faults=self.faults.crtp,
@@ -328,6 +405,10 @@ class MockDrone:
         digest = self.map.sha256
         digest = digest() if callable(digest) else digest  # a method in older map versions
         return f"{self.map.name} (sha256 {digest[:12]})"
+
+    @property
+    def firmware(self) -> str:
+        return self.config.firmware
 
     @property
     def mode(self) -> str:
@@ -415,7 +496,9 @@ class MockDrone:
 
     def _route(self, event: ev.SimEvent) -> None:
         if isinstance(event, ev.TofEvent):
-            if self._gap9_on:
+            if self.persona is not None:
+                self._persona_exchange(event)
+            elif self._gap9_on:
                 # The RESULTS this exchange carried go down first: the GAP9 fused them after
                 # the previous TOF frame and before this one (model_stage.py, the contract).
                 if event.results is not None:
@@ -434,12 +517,15 @@ class MockDrone:
             if sched.tof_frames % 15 == 0:
                 sched.lateness_history.append((event.t, lateness))
             self.tof_truth.append((event.tick_ms, event.true_pose))
+            if event.results is not None and self._gap9_on:
+                self.results_truth.append((event.tick_ms, event.results))
             if self.truth_writer is not None:
                 self.truth_writer.write(event.tick_ms, event.true_pose)
         elif not self._gap9_on:
             return  # the deck is off: no SPI exchange, no images, no CPX buffers
         elif isinstance(event, ev.TimestampEvent):
-            self.crtp.forward_gap9_frame(TimestampFrame(event.tick_ms & 0xFFFFFFFF).encode())
+            if self.persona is None:
+                self.crtp.forward_gap9_frame(TimestampFrame(event.tick_ms & 0xFFFFFFFF).encode())
             if (
                 self.cpx is not None
                 and self.config.stream == "streamer"
@@ -459,6 +545,26 @@ class MockDrone:
                 message = streamer.ResultsBuffer(results_frame(event), event.t_gap9_us)
                 if self.cpx.send_packets(streamer.encode_message(message)):
                     self.schedule.results += 1
+
+    def _persona_exchange(self, event: ev.TofEvent) -> None:
+        """The published app's side of one exchange: the ToF arrays in the log, the GAP9's
+        RESULTS printed on the console; nothing on the app channel."""
+        persona = self.persona
+        assert persona is not None
+        with self.lock:
+            if self._persona_last_tick is not None and event.tick_ms < self._persona_last_tick:
+                # the STM32 rebooted: the app starts again with zeroed arrays
+                from groundstation.nanosmcl.persona import NanoSmclPersona
+
+                self.persona = persona = NanoSmclPersona(read_ms=persona.read_ms)
+            self._persona_last_tick = event.tick_ms
+            persona.on_tof_frame(event.tick_ms, event.ranges_mm)
+        results = event.results
+        if results is None or not self._gap9_on or not self.crtp.link_connected():
+            return
+        for payload in persona.console_payloads(results.boxes, results.pose):
+            self.crtp.send(PORT_CONSOLE, 0, payload)
+        self.schedule.console_results += 1
 
     def _image_packets(self, event: ev.CameraEvent) -> list[CpxPacket]:
         if self.config.stream == "aideck":
@@ -549,6 +655,23 @@ class MockDrone:
         return "  ".join(parts)
 
 
+def nano_smcl_sim_defaults(options: Mapping[str, object], read_ms: int = 3) -> dict[str, object]:
+    """SimConfig options that make the simulation behave like the published firmware, for
+    those ``options`` does not set: a TOF_MEASUREMENT per app cycle (70 ms + 4 reads), the
+    frame's angles in degrees (the app copies ``stateEstimate``), and the GAP9's MCL with
+    its published live path (profile ``deployed``) unless a Gap9Config chose otherwise."""
+    from groundstation.mock.sim.gap9 import Gap9Config
+
+    out: dict[str, object] = {}
+    if "tof_rate_hz" not in options:
+        out["tof_rate_hz"] = 1000.0 / (NANO_SMCL_APP_DELAY_MS + 4 * read_ms)
+    if "frame_angle_unit" not in options:
+        out["frame_angle_unit"] = "deg"
+    if "gap9" not in options:
+        out["gap9"] = Gap9Config(profile="deployed")
+    return out
+
+
 def _client_text(client: object) -> str:
     if not client:
         return "no client"
@@ -564,4 +687,13 @@ def results_frame(event: ev.ResultsEvent) -> ResultsFrame:
     return ResultsFrame(boxes, pose)
 
 
-__all__ = ["LOG_VARIABLES", "MockDrone", "MockDroneConfig", "ScheduleStats", "results_frame"]
+__all__ = [
+    "FIRMWARES",
+    "LOG_VARIABLES",
+    "MockDrone",
+    "MockDroneConfig",
+    "ScheduleStats",
+    "TruthWriter",
+    "nano_smcl_sim_defaults",
+    "results_frame",
+]

@@ -6,6 +6,7 @@ Each rule is ``TARGET.KIND=VALUE[@START[+DURATION]]`` and rules are separated by
     crtp.loss=0.05                 drop 5 % of CRTP datagrams, both directions, all the time
     crtp.dup=0.02,crtp.reorder=0.1 duplicate 2 %, hold 10 % back behind the next 1..4 datagrams
     crtp.corrupt=0.01              flip one random bit in 1 % of datagrams
+    crtp.latency=2                 every datagram the drone sends arrives 2 ms late, in order
     crtp.loss=0.5@10+5             50 % loss only between t = 10 s and t = 15 s
     crtp.drop=3@10                 the radio link is dead (nothing in, nothing out) for 3 s at t = 10 s
     cpx.loss=0.01                  drop 1 % of CPX packets the "NINA" would send
@@ -15,8 +16,11 @@ Each rule is ``TARGET.KIND=VALUE[@START[+DURATION]]`` and rules are separated by
     clock.gap9.step=-20@5          the GAP9 clock jumps by -20 ms at t = 5 s
 
 Times are seconds since the mock started. Probabilistic kinds (loss, dup, reorder, corrupt)
-take a probability in [0, 1]; without ``@`` they hold for the whole run, with ``@START`` they
-start then and last ``+DURATION`` seconds (forever if omitted). Window kinds (drop, stall)
+take a probability in [0, 1], ``latency`` milliseconds in [0, 10000]; without ``@`` they hold
+for the whole run, with ``@START`` they start then and last ``+DURATION`` seconds (forever if
+omitted). Latency applies to what the drone sends (the server learns its client from the
+packets it receives, so those are never held); it is released by the server's periodic
+``flush`` (every 2 ms for CRTP), so it is quantised to that period. Window kinds (drop, stall)
 take their duration as value and need ``@START``. The same key may appear several times
 (``crtp.drop=1@5,crtp.drop=1@20``). All randomness comes from one seeded generator per
 link, so a run with the same seed and the same traffic makes the same decisions.
@@ -35,6 +39,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 RATE_KINDS = ("loss", "dup", "reorder", "corrupt")
+LATENCY_KINDS = ("latency",)  # milliseconds, held like a rate over its window
+MAX_LATENCY_MS = 10_000.0
 WINDOW_KINDS = ("drop", "stall")
 LINKS = ("crtp", "cpx")
 CLOCKS = ("stm32", "gap9")
@@ -101,10 +107,10 @@ def parse_rule(text: str) -> FaultRule:
     parts = key.strip().split(".")
     if len(parts) == 2 and parts[0] in LINKS:
         target, kind = parts
-        if kind not in RATE_KINDS + WINDOW_KINDS:
+        if kind not in RATE_KINDS + LATENCY_KINDS + WINDOW_KINDS:
             raise FaultSpecError(
                 f"unknown fault {kind!r} for {target} in {rule!r} "
-                f"(one of {', '.join(RATE_KINDS + WINDOW_KINDS)})"
+                f"(one of {', '.join(RATE_KINDS + LATENCY_KINDS + WINDOW_KINDS)})"
             )
         if target == "crtp" and kind == "stall":
             raise FaultSpecError(
@@ -133,6 +139,11 @@ def parse_rule(text: str) -> FaultRule:
     if kind in RATE_KINDS:
         if not 0.0 <= value <= 1.0:
             raise FaultSpecError(f"{kind} is a probability in [0, 1], got {value} in {rule!r}")
+    elif kind in LATENCY_KINDS:
+        if not 0.0 <= value <= MAX_LATENCY_MS:
+            raise FaultSpecError(
+                f"latency is milliseconds in [0, {MAX_LATENCY_MS:g}], got {value} in {rule!r}"
+            )
     elif kind in WINDOW_KINDS:
         if start is None:
             raise FaultSpecError(f"{kind} needs a start time (@SECONDS) in {rule!r}")
@@ -193,6 +204,7 @@ class FaultCounters:
     reordered: int = 0
     corrupted: int = 0
     dropped_while_down: int = 0
+    delayed: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -201,6 +213,7 @@ class FaultCounters:
             "reordered": self.reordered,
             "corrupted": self.corrupted,
             "dropped_while_down": self.dropped_while_down,
+            "delayed": self.delayed,
         }
 
 
@@ -226,6 +239,11 @@ class LinkFaults:
         self._lock = threading.Lock()
         # per direction: [packet, packets still to pass it, time held]
         self._held: dict[Direction, list[list]] = {Direction.UP: [], Direction.DOWN: []}
+        # per direction, in order: (time due, packet) delayed by a latency rule
+        self._delayed: dict[Direction, list[tuple[float, bytes]]] = {
+            Direction.UP: [],
+            Direction.DOWN: [],
+        }
 
     @classmethod
     def from_plan(cls, plan: FaultPlan, link: str, seed: int = 0) -> LinkFaults:
@@ -243,6 +261,16 @@ class LinkFaults:
             self.rules = [r for r in self.rules if r.kind != kind]
             if probability > 0:
                 self.rules.append(FaultRule(self.link, kind, probability, now, duration))
+
+    def set_latency(self, ms: float, now: float | None = None,
+                    duration: float | None = None) -> None:  # fmt: skip
+        """Replace every latency rule by one of ``ms`` milliseconds (0 switches it off)."""
+        if not 0.0 <= ms <= MAX_LATENCY_MS:
+            raise ValueError(f"latency must be in [0, {MAX_LATENCY_MS:g}] ms, got {ms}")
+        with self._lock:
+            self.rules = [r for r in self.rules if r.kind != "latency"]
+            if ms > 0:
+                self.rules.append(FaultRule(self.link, "latency", ms, now, duration))
 
     def drop_for(self, seconds: float, now: float) -> None:
         """Kill the link for ``seconds`` from ``now``."""
@@ -264,6 +292,7 @@ class LinkFaults:
         with self._lock:
             self.rules = []
             self._held = {Direction.UP: [], Direction.DOWN: []}
+            self._delayed = {Direction.UP: [], Direction.DOWN: []}
 
     # queries -------------------------------------------------------------------------
     def _rate(self, kind: str, now: float) -> float:
@@ -294,6 +323,7 @@ class LinkFaults:
             if any(r.kind == "drop" and r.active(now) for r in self.rules):
                 self.counters.dropped_while_down += 1
                 self._held[direction] = []
+                self._delayed[direction] = []
                 return []
             rng = self._rng
             out: list[bytes] = []
@@ -324,18 +354,40 @@ class LinkFaults:
                 still_held.append([out.pop(0), rng.randint(1, 4), now])
                 self.counters.reordered += 1
             self._held[direction] = still_held
-            return out + [entry[0] for entry in released]
+            out += [entry[0] for entry in released]
+            delayed = self._delayed[direction]
+            latency = self._rate("latency", now) / 1000.0 if direction is Direction.DOWN else 0.0
+            if out and (latency or delayed):
+                # behind whatever is still on its way: a latency change never reorders
+                due = max(now + latency, delayed[-1][0] if delayed else 0.0)
+                delayed += [(due, packet) for packet in out]
+                self.counters.delayed += len(out)
+                return []
+            return out
 
     def flush(self, direction: Direction, now: float, max_hold_s: float = 0.05) -> list[bytes]:
         """Release packets held back for reordering longer than ``max_hold_s`` (called
-        periodically, so a reordered packet is late, not lost, when traffic pauses)."""
+        periodically, so a reordered packet is late, not lost, when traffic pauses) and the
+        delayed packets that are due."""
         with self._lock:
+            out: list[bytes] = []
             held = self._held[direction]
-            if not held:
-                return []
-            keep = [e for e in held if now - e[2] < max_hold_s]
-            self._held[direction] = keep
-            return [e[0] for e in held if now - e[2] >= max_hold_s]
+            if held:
+                keep = [e for e in held if now - e[2] < max_hold_s]
+                self._held[direction] = keep
+                out = [e[0] for e in held if now - e[2] >= max_hold_s]
+            delayed = self._delayed[direction]
+            if delayed and (out or delayed[0][0] <= now):
+                if out:  # late reordered packets queue up behind the delayed ones
+                    due = max(now + self._rate("latency", now) / 1000.0, delayed[-1][0])
+                    delayed += [(due, packet) for packet in out]
+                    out = []
+                n = 0
+                while n < len(delayed) and delayed[n][0] <= now:
+                    n += 1
+                out = [packet for _, packet in delayed[:n]]
+                del delayed[:n]
+            return out
 
 
 @dataclass

@@ -111,3 +111,38 @@ def test_run_time_control_validates():
         link.drop_for(0.0, 0.0)
     with pytest.raises(ValueError):
         LinkFaults("radio")
+
+
+def test_latency_delays_every_packet_in_order_until_flushed():
+    plan = FaultPlan.parse("crtp.latency=3,cpx.latency=1.5@2+1")
+    assert plan.rules == (
+        FaultRule("crtp", "latency", 3.0),
+        FaultRule("cpx", "latency", 1.5, 2.0, 1.0),
+    )
+    assert FaultPlan.parse(str(plan)) == plan
+    for bad in ("crtp.latency=-1", "crtp.latency=20000", "crtp.latency=x"):
+        with pytest.raises(FaultSpecError):
+            FaultPlan.parse(bad)
+    link = LinkFaults.from_plan(plan, "crtp")
+    assert link.apply(b"a", Direction.DOWN, 1.000) == []
+    assert link.apply(b"b", Direction.DOWN, 1.001) == []
+    assert link.apply(b"u", Direction.UP, 1.001) == [b"u"]  # only what the drone sends
+    assert link.flush(Direction.DOWN, 1.0029) == []
+    assert link.flush(Direction.DOWN, 1.0035) == [b"a"]
+    assert link.flush(Direction.DOWN, 1.010) == [b"b"]
+    assert link.flush(Direction.UP, 1.010) == []
+    # switching it off never lets a new packet overtake one still on its way
+    assert link.apply(b"c", Direction.DOWN, 2.0) == []
+    link.set_latency(0.0)
+    assert link.apply(b"d", Direction.DOWN, 2.001) == []
+    assert link.flush(Direction.DOWN, 2.0031) == [b"c", b"d"]
+    assert link.apply(b"e", Direction.DOWN, 2.004) == [b"e"]
+    assert link.counters.delayed == 4
+    link.set_latency(2.0, now=5.0, duration=1.0)
+    assert link.apply(b"f", Direction.DOWN, 4.9) == [b"f"]  # before the window
+    assert link.apply(b"g", Direction.DOWN, 5.0) == []
+    link.drop_for(1.0, 5.001)
+    assert link.apply(b"h", Direction.DOWN, 5.0015) == []  # the link died: g is gone too
+    assert link.flush(Direction.DOWN, 5.01) == []
+    with pytest.raises(ValueError):
+        link.set_latency(-1.0)

@@ -9,8 +9,11 @@ import pytest
 
 from groundstation.core import CoreLoop
 from groundstation.links.radio import RadioLink
-from groundstation.nanosmcl.logplan import log_plan
+from groundstation.messages import OnboardPose
+from groundstation.nanosmcl.console import ConsoleProcessor, OnboardDetection
+from groundstation.nanosmcl.logplan import log_plan, nano_smcl_log_blocks
 from groundstation.nanosmcl.rows import CycleSelector, MeasurementRow, RowAssembler
+from protocol.nanosmcl import format_prediction_line, parse_console_line
 from tests.nanosmcl.persona_server import PersonaDrone, classify_rows
 
 RUN_S = 3.0
@@ -83,30 +86,86 @@ def test_log_plan_rows_against_the_persona_with_real_cflib():
     assert classify_rows(chosen, truth, plan)["mixed"] <= 0.05 * len(chosen)
 
 
-def test_mock_drone_persona_end_to_end():
-    from groundstation.mock.drone import MockDroneConfig
+class _Messages(_Rows):
+    def __init__(self) -> None:
+        super().__init__()
+        self.poses: list[OnboardPose] = []
+        self.detections: list[OnboardDetection] = []
+        self.app_packets = 0
 
-    if not hasattr(MockDroneConfig, "firmware") and "firmware" not in getattr(
-        MockDroneConfig, "__dataclass_fields__", {}
-    ):
-        pytest.skip(
-            "MockDrone has no 'firmware' option yet: it must take "
-            "groundstation.nanosmcl.persona.NanoSmclPersona (TOC + log values + console "
-            "lines, no app channel) for `mock --firmware nano-smcl`"
-        )
+    def on_raw(self, pkt) -> None:
+        if pkt.data and pkt.data[0] >> 4 == 13 and pkt.data[0] & 3 == 2:
+            self.app_packets += 1
+
+    def on_message(self, msg) -> None:
+        super().on_message(msg)
+        if isinstance(msg.payload, OnboardPose):
+            self.poses.append(msg.payload)
+        elif isinstance(msg.payload, OnboardDetection):
+            self.detections.append(msg.payload)
+
+
+def test_mock_drone_persona_end_to_end():
+    """``MockDrone(firmware="nano-smcl")`` through RadioLink with the record/run log blocks:
+    rows at the app's cycle holding what the simulated sensors measured, the GAP9's RESULTS
+    as console lines (parsed to the printed poses), nothing on the app channel."""
     from groundstation.mock.drone import MockDrone
+    from groundstation.mock.sim.camera import CameraConfig
+    from groundstation.mock.sim.gap9 import Gap9Config
 
     plan = log_plan()
-    sink = _Rows()
-    core = CoreLoop(sinks=[sink], processors=[RowAssembler(plan)])
+    blocks = nano_smcl_log_blocks()
+    sink = _Messages()
+    core = CoreLoop(sinks=[sink], processors=[RowAssembler(plan), ConsoleProcessor()])
     core.start()
-    with MockDrone(udp_port=0, cpx_port=None, seed=2, firmware="nano-smcl") as drone:
-        link = RadioLink(drone.crtp_uri, core.push, log_blocks=plan, reconnect=False)
+    options = {
+        "gap9": Gap9Config(particle_num=512, profile="deployed"),
+        "camera": CameraConfig(width=160, height=120),
+    }
+    # A radio's few ms of latency: over loopback the mock answers a log CREATE before cflib's
+    # packet_sent hook has put the request into the raw stream, and the ground's decoder
+    # then has no layout for that block (a ground-side race, reported).
+    with MockDrone(udp_port=0, cpx_port=None, seed=2, pattern="tour", firmware="nano-smcl",
+                   faults="crtp.latency=2", sim_options=options) as drone:  # fmt: skip
+        link = RadioLink(drone.crtp_uri, core.push, log_blocks=blocks, reconnect=False)
         link.start()
         try:
-            assert link.wait_connected(15.0)
+            assert link.wait_connected(15.0), f"no link: {link.stats.last_error}"
+            deadline = time.monotonic() + 5.0
+            while len(drone.crtp.log_blocks) < len(blocks) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(drone.crtp.log_blocks) == len(blocks)  # the firmware's TOC has them all
             time.sleep(RUN_S)
+            with drone.lock:  # what was printed while the link was up
+                results = [r for _, r in drone.results_truth]
+                console_sent = drone.schedule.console_results
         finally:
             link.stop()
+        truth = list(drone.persona.truth)
+        app_tx = drone.crtp.stats.app_frames_tx
     core.stop()
-    assert [r for r in sink.rows if r.ok and r.new_cycle]
+    assert app_tx == 0 and sink.app_packets == 0  # the published app forwards nothing
+    rows = [r for r in sink.rows if r.round > 2]
+    assert rows and len([r for r in rows if r.ok]) >= 0.9 * len(rows)
+    # one confirmed row per app cycle (70 + 4 x 3 ms), each holding one cycle's ranges
+    cycle_ms = 70 + 4 * drone.persona.read_ms
+    selector = CycleSelector()
+    chosen = [c for r in sink.rows for c in selector.push(r)]
+    chosen = [r for r in chosen if r.tick_ms > truth[0][0] + 2 * cycle_ms]
+    span_s = (chosen[-1].tick_ms - chosen[0].tick_ms) / 1000.0
+    assert len(chosen) / span_s == pytest.approx(1000.0 / cycle_ms, rel=0.15)
+    measured = {ranges for _, ranges in truth}
+    intact = [r for r in chosen if tuple(r.ranges_mm) in measured]
+    assert len(intact) >= 0.9 * len(chosen)
+    assert any(any(v for v in r.ranges_mm) for r in intact)  # it sees walls
+    # the console: one prediction line per RESULTS the GAP9 answered (5 Hz), as printed
+    printed = [
+        parse_console_line(format_prediction_line(*(float(v) for v in r.pose))) for r in results
+    ]
+    assert len(sink.poses) >= 0.6 * 5 * RUN_S
+    assert len(sink.poses) >= console_sent - 1  # one may be under way at the end
+    expected = [(p.x, p.y, p.yaw) for p in printed]
+    got = [(p.x, p.y, p.yaw) for p in sink.poses]
+    start = len(expected) - console_sent  # the RESULTS before the link were not printed
+    assert got[:console_sent] == expected[start:]
+    assert all(p.source == "console" for p in sink.poses)
