@@ -74,7 +74,8 @@ from groundstation.links.radio import RadioLink
 from groundstation.messages import Decoded, OnboardPose
 from groundstation.model_stage import ModelConfig, ModelStage, occupied_boxes
 from groundstation.packets import Direction, Link, RawPacket
-from groundstation.recording.reader import RecordingError, iter_raw_packets
+from groundstation.recording.reader import RecordingError, iter_raw_packets, read_metadata
+from groundstation.recording.recorder import McapRecorder
 from onboard_model.map import SemanticMap
 from onboard_model.mcl import OnboardMcl, detection_rows_from_results
 from protocol import appchannel, spi
@@ -83,6 +84,8 @@ from protocol.errors import DecodeError
 
 log = logging.getLogger(__name__)
 
+SUMMARY_TOPIC = "/hil/summary"  # the run's HilSummary, written once at the end
+HIL_METADATA = "hil"  # metadata record of a HIL session: recording, rate, model config
 APP_HEADER = header_byte(Port.PLATFORM, PlatformChannel.APPCHANNEL)
 _APP_MASK = 0xF3  # port and channel bits of a CRTP header (the link bits vary)
 
@@ -649,8 +652,9 @@ class _Finish:
 class _ComparatorSink:
     """Core-loop sink: raw CRTP packets -> the comparator; its output back into the loop."""
 
-    def __init__(self, comparator: HilComparator) -> None:
+    def __init__(self, comparator: HilComparator, recorder: McapRecorder | None = None) -> None:
         self.comparator = comparator
+        self.recorder = recorder
         self.lock = threading.Lock()
         self.finished = False
 
@@ -668,7 +672,9 @@ class _ComparatorSink:
         with self.lock:
             if not self.finished:
                 self.finished = True
-                self.comparator.finish()
+                summary = self.comparator.finish()
+                if self.recorder is not None and not self.recorder.closed:
+                    self.recorder.write_json(SUMMARY_TOPIC, time.monotonic_ns(), summary.as_dict())
 
     def close(self) -> None:
         pass
@@ -694,7 +700,7 @@ def run_hil(
     frames = frames if frames is not None else load_frames(config.recording)
     stop = stop or threading.Event()
     meta = {
-        "hil": {
+        HIL_METADATA: {
             "recording": str(config.recording),
             "rate": config.rate,
             "frames": len(frames.frames),
@@ -715,7 +721,7 @@ def run_hil(
     # Derived messages go straight to the sinks from the loop thread (a post would queue
     # them behind the stop sentinel while the loop drains).
     comparator.emit = session.loop.deliver
-    sink = _ComparatorSink(comparator)
+    sink = _ComparatorSink(comparator, session.recorder)
     session.loop.add_sink(sink)
     session.start()
     try:
@@ -780,3 +786,70 @@ def _inject(
         if not ok:
             comparator.summary.send_failures += 1
     comparator.sending_done = True
+
+
+# --- offline ------------------------------------------------------------------------------
+
+
+def model_config_from_metadata(path: str | os.PathLike) -> ModelConfig:
+    """The model configuration a HIL session recording (``hil -o``) was compared with."""
+    try:
+        meta = read_metadata(path).get(HIL_METADATA)
+    except RecordingError as exc:
+        raise HilError(str(exc)) from exc
+    if not meta:
+        raise HilError(f"{path}: not a HIL session recording (no {HIL_METADATA!r} metadata)")
+    try:
+        return ModelConfig(
+            particle_num=int(meta["particle_num"]),
+            seed=int(meta["seed"]),
+            profile=meta["profile"],
+            particles_every=int(meta.get("particles_every", 15)),
+            fuse_results=meta.get("fuse_results", "True") == "True",
+        )
+    except (KeyError, ValueError) as exc:
+        raise HilError(f"{path}: bad {HIL_METADATA!r} metadata ({exc})") from exc
+
+
+def recheck(
+    path: str | os.PathLike,
+    config: ModelConfig | None = None,
+    semantic_map: SemanticMap | None = None,
+    *,
+    window_s: float = 0.5,
+    settle_s: float = 0.0,
+    drain_s: float = 0.4,
+) -> tuple[HilSummary, HilComparator]:
+    """The comparison of a HIL session recording (``hil -o``) done again from its raw
+    channels alone: the frames that went up (``/raw/crtp/tx``) and what came down, in the
+    order the live comparator saw them (write order), so the verdict is the live one.
+    ``config`` defaults to the recording's own metadata; ``semantic_map`` to the lab map."""
+    config = config or model_config_from_metadata(path)
+    semantic_map = semantic_map or SemanticMap.lab()
+    try:
+        recorded = read_metadata(path).get("map", {}).get("sha256")
+    except RecordingError as exc:
+        raise HilError(str(exc)) from exc
+    if recorded and recorded != semantic_map.sha256:
+        raise HilError(
+            f"{path}: compared on map sha256 {recorded[:12]}, not {semantic_map.sha256[:12]} "
+            f"({semantic_map.name}); pass that map"
+        )
+    comparator = HilComparator(
+        semantic_map, config, window_s=window_s, settle_s=settle_s, drain_s=drain_s
+    )
+    try:
+        last_tx = None
+        for pkt in iter_raw_packets(path, links=[Link.CRTP], log_time_order=False):
+            if pkt.direction == Direction.TX and is_app_packet(pkt.data):
+                last_tx = pkt.t_host_ns
+        if last_tx is None:
+            raise HilError(f"{path}: no app-channel frames went up in this recording")
+        for pkt in iter_raw_packets(path, links=[Link.CRTP], log_time_order=False):
+            if pkt.t_host_ns > last_tx:
+                comparator.sending_done = True
+            comparator.feed_raw(pkt)
+    except RecordingError as exc:
+        raise HilError(str(exc)) from exc
+    comparator.finish()
+    return comparator.summary, comparator

@@ -1,6 +1,8 @@
 """``groundstation hil``: a recording's ToF frames into the drone's GAP9, its RESULTS against
 the ground model, bit for bit (docs/hil.md).
 
+``--check HIL.mcap`` compares again, offline, what a ``hil -o HIL.mcap`` session recorded.
+
 Exit status: 0 every compared RESULTS equals the model (and at least one was compared),
 1 the drone diverged from the model, 2 an error (unreadable recording, no ToF frames, no
 connection, link lost while injecting, no RESULTS to compare).
@@ -21,9 +23,12 @@ from groundstation.hil import (
     HilError,
     HilSummary,
     load_frames,
+    model_config_from_metadata,
+    recheck,
     run_hil,
 )
 from groundstation.model_stage import ModelConfig
+from onboard_model.map import SemanticMap
 
 EXIT_EQUAL, EXIT_DIVERGED, EXIT_ERROR = 0, 1, 2
 
@@ -37,9 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the ground model's, bit for bit (docs/hil.md). The model options must be the GAP9's.",
         epilog="exit status: 0 no divergence, 1 diverged, 2 error",
     )
-    p.add_argument("--uri", required=True, help="cflib URI of the drone (udp:// for the mock)")
+    p.add_argument("--uri", help="cflib URI of the drone (udp:// for the mock); required")
     p.add_argument(
-        "--recording", type=Path, required=True, help="a .mcap made by `groundstation record`"
+        "--recording", type=Path, help="a .mcap made by `groundstation record`; required"
+    )
+    p.add_argument(
+        "--check",
+        type=Path,
+        metavar="HIL.mcap",
+        help="instead of a run: compare again, offline, what a `hil -o HIL.mcap` session "
+        "recorded (model options default to the recorded ones)",
     )
     p.add_argument(
         "--rate", type=float, default=1.0, help="multiple of the recorded pace (default 1.0)"
@@ -73,22 +85,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON as well")
     # the model's configuration: it must be the GAP9's (no --model/--no-model: hil is the model)
     p.add_argument("--map", type=Path, help="semantic map .npz (default: the lab map)")
-    p.add_argument("--particles", type=int, default=4096, help="particle count (default 4096)")
-    p.add_argument("--seed", type=int, default=13, help="the MCL's RNG seed (default 13)")
+    p.add_argument("--particles", type=int, help="particle count (default 4096)")
+    p.add_argument("--seed", type=int, help="the MCL's RNG seed (default 13)")
     p.add_argument(
         "--profile",
         choices=("intended", "deployed"),
-        default="intended",
-        help="live driver profile (docs/onboard-model.md)",
+        help="live driver profile (docs/onboard-model.md; default intended)",
     )
     p.set_defaults(func=run)
 
 
 def check_args(args: argparse.Namespace) -> None:
     """Refusals that need no drone; raises SystemExit(2) with the reason."""
+    if args.check is not None:
+        if args.uri or args.recording:
+            _refuse("--check compares a recorded HIL session: no --uri or --recording")
+        if not args.check.is_file():
+            _refuse(f"{args.check}: no such recording")
+    else:
+        if not args.uri:
+            _refuse("--uri is required")
+        if args.recording is None:
+            _refuse("--recording is required")
+        if not args.recording.is_file():
+            _refuse(f"{args.recording}: no such recording")
     if args.rate <= 0:
         _refuse("--rate must be positive")
-    if args.particles < 1:
+    if args.particles is not None and args.particles < 1:
         _refuse("--particles must be at least 1")
     if args.window <= 0:
         _refuse("--window must be positive")
@@ -96,8 +119,6 @@ def check_args(args: argparse.Namespace) -> None:
         _refuse("--settle must not be negative")
     if args.connect_timeout <= 0:
         _refuse("--connect-timeout must be positive")
-    if not args.recording.is_file():
-        _refuse(f"{args.recording}: no such recording")
     if args.map is not None and not args.map.is_file():
         _refuse(f"{args.map}: no such map")
 
@@ -157,14 +178,52 @@ def print_summary(s: HilSummary, out=None) -> None:
     print(f"max divergence {s.max_divergence_m:.6f} m, {s.max_divergence_rad:.6f} rad", file=out)
 
 
+def _model(args: argparse.Namespace, base: ModelConfig) -> ModelConfig:
+    return ModelConfig(
+        particle_num=base.particle_num if args.particles is None else args.particles,
+        seed=base.seed if args.seed is None else args.seed,
+        profile=base.profile if args.profile is None else args.profile,
+    )
+
+
+def _verdict(summary: HilSummary) -> int:
+    if summary.diverged:
+        return EXIT_DIVERGED
+    if summary.compared == 0:
+        print(
+            "error: no RESULTS to compare (is the drone's GAP9 running its MCL?)", file=sys.stderr
+        )
+        return EXIT_ERROR
+    return EXIT_EQUAL
+
+
+def run_check(args: argparse.Namespace) -> int:
+    try:
+        model = _model(args, model_config_from_metadata(args.check))
+        semantic_map = None if args.map is None else SemanticMap.from_npz(args.map)
+        summary, _ = recheck(
+            args.check, model, semantic_map, window_s=args.window, settle_s=args.settle
+        )
+    except HilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(f"{args.check}: compared again from the recorded frames")
+    print_summary(summary)
+    if args.json:
+        print(json.dumps(summary.as_dict()))
+    return _verdict(summary)
+
+
 def run(args: argparse.Namespace) -> int:
     check_args(args)
+    if args.check is not None:
+        return run_check(args)
     try:
         frames = load_frames(args.recording)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    model = ModelConfig(particle_num=args.particles, seed=args.seed, profile=args.profile)
+    model = _model(args, ModelConfig())
     config = HilConfig(
         uri=args.uri,
         recording=args.recording,

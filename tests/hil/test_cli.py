@@ -31,8 +31,15 @@ def _recording(path, packets: list[bytes]) -> None:
 def test_defaults_and_options(tmp_path):
     args = _parse("--uri", URI, "--recording", "r.mcap")
     assert args.uri == URI and str(args.recording) == "r.mcap"
-    assert (args.rate, args.particles, args.seed, args.profile) == (1.0, 4096, 13, "intended")
-    assert args.map is None and args.output is None and args.timestamps and args.settle == 0.0
+    # no model option given: 4096 particles, seed 13, intended (or, with --check, the recorded)
+    assert (args.rate, args.particles, args.seed, args.profile) == (1.0, None, None, None)
+    assert (
+        args.check is None
+        and args.map is None
+        and args.output is None
+        and args.timestamps
+        and args.settle == 0.0
+    )
     assert args.window == 0.5
     args = _parse("--uri", URI, "--recording", "r.mcap", "--rate", "4", "--particles", "256",
                   "--seed", "7", "--profile", "deployed", "--map", "m.npz", "-o", "o.mcap",
@@ -42,12 +49,28 @@ def test_defaults_and_options(tmp_path):
     assert not args.timestamps and args.settle == 0.3
 
 
-@pytest.mark.parametrize("argv", [["--recording", "r.mcap"], ["--uri", URI]])
-def test_uri_and_recording_are_required(argv, capsys):
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--recording", "r.mcap"], "--uri is required"),
+        (["--uri", URI], "--recording is required"),
+        (["--check", "x.mcap", "--uri", URI], "no --uri or --recording"),
+        (["--check", "missing.mcap"], "missing.mcap: no such recording"),
+    ],
+)
+def test_uri_and_recording_are_required(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exc:
-        _parse(*argv)
+        cli.main(["hil", *argv])
     assert exc.value.code == 2
-    assert "required" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
+
+
+def test_check_refuses_a_recording_that_is_not_a_hil_session(tmp_path, capsys):
+    rec = tmp_path / "plain.mcap"
+    _recording(rec, [bytes([0x52, 1, 2, 3, 4])])
+    assert cli.main(["hil", "--check", str(rec)]) == 2
+    assert "not a HIL session recording" in capsys.readouterr().err
 
 
 def test_a_missing_recording_is_refused(tmp_path, capsys):

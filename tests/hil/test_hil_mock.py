@@ -72,11 +72,12 @@ def test_unperturbed_mock_reproduces_every_results_bit_for_bit(recording):
     assert points[-1] >= frames.tof_frames - 10
 
 
-def test_cli_exit_status_is_0_when_every_results_is_equal(recording, capsys):
+def test_cli_exit_status_is_0_when_every_results_is_equal(recording, tmp_path, capsys):
+    out_file = tmp_path / "hil.mcap"
     drone, _ = hil_mock(gap9_config())
     with drone:
         argv = ["hil", "--uri", drone.crtp_uri, "--recording", str(recording), "--rate", "4",
-                "--particles", str(PARTICLES), "--seed", str(SEED)]  # fmt: skip
+                "--particles", str(PARTICLES), "--seed", str(SEED), "-o", str(out_file)]  # fmt: skip
         status = cli.main(argv)
     out = capsys.readouterr().out
     assert status == 0, out
@@ -84,6 +85,10 @@ def test_cli_exit_status_is_0_when_every_results_is_equal(recording, capsys):
     assert "max divergence 0.000000 m, 0.000000 rad" in out
     compared = int(out.split("compared ")[1].split(",")[0])
     assert compared >= 8 and f"equal {compared} " in out
+    # the session recording alone gives the same verdict, with the recorded model config
+    assert cli.main(["hil", "--check", str(out_file)]) == 0
+    again = capsys.readouterr().out
+    assert f"compared {compared}, equal {compared} " in again
 
 
 def test_cli_reports_divergence_of_a_gap9_with_another_seed(recording, tmp_path, capsys):
@@ -111,6 +116,16 @@ def test_cli_reports_divergence_of_a_gap9_with_another_seed(recording, tmp_path,
     assert [m["frame_index"] for m in msgs] == list(range(len(msgs)))
     assert not any(m["bit_exact"] for m in msgs)
     assert all(m["first_divergent_frame"] == 0 for m in msgs)
+    with open(out, "rb") as f:
+        (recorded,) = [
+            json.loads(m.data) for _, _, m in make_reader(f).iter_messages(["/hil/summary"])
+        ]
+    assert recorded == summary
+    # offline, from the recorded frames alone: the same comparisons
+    assert cli.main(["hil", "--check", str(out), "--json"]) == 1
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    keys = ("compared", "equal", "first_divergence", "max_divergence_m", "resolved")
+    assert {k: again[k] for k in keys} == {k: summary[k] for k in keys}
 
 
 def test_first_divergence_is_the_first_results_fused_after_an_altered_frame(recording):
