@@ -50,6 +50,10 @@ class SessionConsumer:
         link = self.session.links.get("cpx")
         return 0 if link is None else link.stats.bytes_rx
 
+    def serial_bytes_received(self) -> int:
+        link = self.session.links.get("serial")
+        return 0 if link is None else link.stats.bytes_rx
+
 
 @dataclass
 class ThroughMockResult:
@@ -85,6 +89,7 @@ def replay_through_mock(
         cfg = SessionConfig(
             uri=drone.crtp_uri,
             wifi=None if cpx is None else f"{cpx[0]}:{cpx[1]}",
+            serial=drone.serial_url,
             output=output,
             model=model,
             map_path=map_path,
@@ -174,7 +179,9 @@ def run_through_mock(args: argparse.Namespace, summary: object) -> int:
     assert isinstance(core, dict)
     print(
         f"\nreplayed through the mock link: {s.crtp_sent} CRTP packets, "
-        f"{s.cpx_bytes_sent / 1e6:.2f} MB of CPX ({s.duration_s:.1f} s of recording) in "
+        f"{s.cpx_bytes_sent / 1e6:.2f} MB of CPX"
+        + (f", {s.serial_bytes_sent} serial bytes" if s.serial_bytes_sent else "")
+        + f" ({s.duration_s:.1f} s of recording) in "
         f"{s.wall_s:.2f} s = {s.speed:.1f}x real time (links up after {result.connect_s:.2f} s)",
         file=sys.stderr,
     )
@@ -183,6 +190,8 @@ def run_through_mock(args: argparse.Namespace, summary: object) -> int:
         problems.append(f"{s.log_unmapped} log packets of blocks the client did not create")
     if s.cpx_lost:
         problems.append(f"{s.cpx_lost} CPX chunks with no client")
+    if s.serial_lost:
+        problems.append(f"{s.serial_lost} serial reads with no client")
     if s.flow_timeouts:
         problems.append(f"{s.flow_timeouts} flow-control timeouts (packets lost on the way)")
     if not result.drained:

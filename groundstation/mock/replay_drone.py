@@ -15,7 +15,10 @@ simulated drone uses, so the ground station's real ``RadioLink`` (cflib over UDP
   itself). Answers to requests (TOC items, params, versions, echo) are not replayed: they
   belong to the recorded session's exchange and the new client gets its own;
 - a :class:`~groundstation.mock.cpx_server.CpxServer` re-emits the recorded CPX TCP byte
-  stream unchanged (``/raw/cpx/rx``), waiting when its queue is full rather than dropping.
+  stream unchanged (``/raw/cpx/rx``), waiting when its queue is full rather than dropping;
+  a recorded reconnect (an empty rx message after the first) is replayed as a reconnect;
+- a recorded serial console (``/raw/serial/rx``) is written to a TCP socket that the
+  Session's ``SerialLink`` opens as the pyserial URL ``socket://HOST:PORT``.
 
 What comes out on the ground is then the recorded decoded stream except for host time: the
 packets are received anew, so ``t_host_ns`` and everything the clock model derives from it
@@ -30,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
+import socket
 import threading
 import time
 from collections import Counter
@@ -99,6 +103,7 @@ class RecordingScan:
     cpx_rx_chunks: int = 0
     cpx_rx_bytes: int = 0
     cpx_connections: int = 0
+    serial_rx_bytes: int = 0
     t_first_ns: int | None = None
     t_last_ns: int | None = None
 
@@ -185,6 +190,9 @@ def scan_recording(path: str | Path) -> RecordingScan:
                 scan.cpx_rx_bytes += len(pkt.data)
             else:
                 scan.cpx_connections += 1
+            continue
+        if pkt.link == Link.SERIAL:
+            scan.serial_rx_bytes += len(pkt.data)
             continue
         if pkt.link != Link.CRTP:
             continue
@@ -289,6 +297,75 @@ class ReplayCrtpServer(CrtpServer):
                 )
 
 
+# --- the serial face ------------------------------------------------------------------------
+
+
+class SerialConsoleServer:
+    """A console behind a TCP socket, what pyserial opens as ``socket://HOST:PORT``: the
+    replay writes the recorded serial bytes to the one connected client."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self._requested = (host, port)
+        self._listener: socket.socket | None = None
+        self._client: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.connected = threading.Event()
+
+    def start(self) -> SerialConsoleServer:
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(self._requested)
+        listener.listen(1)
+        listener.settimeout(0.1)
+        self._listener = listener
+        self._thread = threading.Thread(target=self._accept, name="replay-serial", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for sock in (self._client, self._listener):
+            if sock is not None:
+                sock.close()
+
+    @property
+    def url(self) -> str:
+        assert self._listener is not None, "server not started"
+        host, port = self._listener.getsockname()[:2]
+        return f"socket://{host}:{port}"
+
+    def _accept(self) -> None:
+        assert self._listener is not None
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.settimeout(2.0)
+            old, self._client = self._client, conn
+            if old is not None:
+                old.close()
+            self.connected.set()
+
+    def send(self, data: bytes) -> bool:
+        client = self._client
+        if client is None:
+            return False
+        try:
+            client.sendall(data)
+        except OSError as exc:
+            log.info("replay serial client gone: %s", exc)
+            self._client = None
+            self.connected.clear()
+            return False
+        return True
+
+
 # --- the replay -----------------------------------------------------------------------------
 
 
@@ -301,6 +378,8 @@ class ReplayConsumer(Protocol):
 
     def cpx_bytes_received(self) -> int: ...
 
+    def serial_bytes_received(self) -> int: ...
+
 
 @dataclass
 class ReplayStats:
@@ -310,9 +389,12 @@ class ReplayStats:
     log_unmapped: int = 0  # log packets of a block the client did not create: not sent
     cpx_lost: int = 0  # chunks re-emitted while no CPX client was connected
     cpx_restarts: int = 0  # recorded TCP reconnects replayed as reconnects
+    serial_bytes_sent: int = 0
+    serial_lost: int = 0  # serial reads re-emitted with no client
     flow_timeouts: int = 0
     crtp_base: int = 0  # the consumer's CRTP count the replay started from
     cpx_base: int = 0  # and its CPX byte count
+    serial_base: int = 0  # and its serial byte count
     duration_s: float = 0.0  # recording time covered
     wall_s: float = 0.0
 
@@ -336,6 +418,7 @@ class ReplayDrone:
         host: str = "127.0.0.1",
         udp_port: int = 0,
         cpx_port: int | None = 0,
+        serial_port: int | None = 0,
         scan: RecordingScan | None = None,
     ) -> None:
         self.path = Path(path)
@@ -349,24 +432,30 @@ class ReplayDrone:
         )
         has_cpx = cpx_port is not None and (self.scan.cpx_rx_chunks or self.scan.cpx_connections)
         self.cpx: CpxServer | None = CpxServer(host=host, port=cpx_port) if has_cpx else None
+        has_serial = serial_port is not None and self.scan.serial_rx_bytes > 0
+        self.serial = SerialConsoleServer(host, serial_port or 0) if has_serial else None
         self._block_map: dict[tuple[str, ...], int] = {}
         self._block_map_source: dict[int, tuple[str, ...]] | None = None
 
     # lifecycle ---------------------------------------------------------------------------
     def start(self) -> ReplayDrone:
         self.crtp.start()
-        if self.cpx is not None:
-            try:
+        try:
+            if self.cpx is not None:
                 self.cpx.start()
-            except OSError:
-                self.crtp.stop()
-                raise
+            if self.serial is not None:
+                self.serial.start()
+        except OSError:
+            self.stop()
+            raise
         return self
 
     def stop(self) -> None:
         self.crtp.stop()
         if self.cpx is not None:
             self.cpx.stop()
+        if self.serial is not None:
+            self.serial.stop()
 
     def __enter__(self) -> ReplayDrone:
         return self.start()
@@ -382,6 +471,11 @@ class ReplayDrone:
     def cpx_address(self) -> tuple[str, int] | None:
         return None if self.cpx is None else self.cpx.address
 
+    @property
+    def serial_url(self) -> str | None:
+        """A pyserial URL of the recorded console, when the recording has one."""
+        return None if self.serial is None else self.serial.url
+
     # readiness ---------------------------------------------------------------------------
     def missing_blocks(self) -> list[tuple[str, ...]]:
         """Recorded blocks the client has not created (yet)."""
@@ -390,13 +484,15 @@ class ReplayDrone:
 
     def wait_for_client(self, timeout: float, stop: threading.Event | None = None) -> bool:
         """True once the client created every recorded log block and, if the recording has
-        a CPX stream, the CPX client is connected."""
+        a CPX stream or a serial console, their clients are connected."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if stop is not None and stop.is_set():
                 return False
             cpx_ok = self.cpx is None or self.cpx.client_connected
-            if self.crtp.client is not None and cpx_ok and not self.missing_blocks():
+            serial_ok = self.serial is None or self.serial.connected.is_set()
+            others_ok = cpx_ok and serial_ok
+            if self.crtp.client is not None and others_ok and not self.missing_blocks():
                 return True
             time.sleep(0.02)
         return False
@@ -433,6 +529,7 @@ class ReplayDrone:
                 tracker.feed(pkt)
         base = consumer.crtp_received() if consumer is not None else 0
         cpx_base = consumer.cpx_bytes_received() if consumer is not None else 0
+        serial_base = consumer.serial_bytes_received() if consumer is not None else 0
         t_first: int | None = None
         t_last = 0
         wall0 = time.monotonic()
@@ -443,12 +540,13 @@ class ReplayDrone:
             tracker.feed(pkt)
             if pkt.direction != Direction.RX:
                 continue
+            out: tuple[int, int, bytes] | None = None
             if pkt.link == Link.CRTP and _is_replayed(pkt.data):
                 out = self._crtp_out(pkt.data, tracker, stats)
                 if out is None:
                     continue
-            elif pkt.link == Link.CPX and pkt.data:
-                out = None
+            elif pkt.link in (Link.CPX, Link.SERIAL) and pkt.data:
+                pass
             elif pkt.link == Link.CPX:
                 # A new TCP connection in the recording. The first is the client's own;
                 # a later one (the live link reconnected) is replayed as a reconnect.
@@ -456,7 +554,7 @@ class ReplayDrone:
                     self._cpx_restart(consumer, cpx_base, stats, stop)
                 continue
             else:
-                continue  # answers to requests, nulls, serial
+                continue  # answers to requests, nulls
             if t_first is None:
                 t_first = pkt.t_host_ns
                 wall0 = time.monotonic()
@@ -475,8 +573,13 @@ class ReplayDrone:
                     base = self._flow(consumer, base, stats)
                 self.crtp.send(out[0], out[1], out[2])
                 stats.crtp_sent += 1
-            else:
+            elif pkt.link == Link.CPX:
                 self._cpx_out(pkt.data, stats, stop)
+            elif self.serial is not None:
+                if self.serial.send(pkt.data):
+                    stats.serial_bytes_sent += len(pkt.data)
+                else:
+                    stats.serial_lost += 1
             if progress is not None:
                 now = time.monotonic()
                 if now - last_progress >= PROGRESS_PERIOD_S:
@@ -487,6 +590,7 @@ class ReplayDrone:
         stats.wall_s = time.monotonic() - wall0
         stats.crtp_base = base
         stats.cpx_base = cpx_base
+        stats.serial_base = serial_base
         return stats
 
     def _crtp_out(
@@ -577,7 +681,9 @@ class ReplayDrone:
                 self.cpx.queued_bytes == 0 and got >= stats.cpx_bytes_sent
             )
             crtp_done = consumer.crtp_received() - stats.crtp_base >= stats.crtp_sent
-            if cpx_done and crtp_done:
+            serial_got = consumer.serial_bytes_received() - stats.serial_base
+            serial_done = serial_got >= stats.serial_bytes_sent
+            if cpx_done and crtp_done and serial_done:
                 return True
             time.sleep(0.01)
         return False
@@ -647,5 +753,6 @@ __all__ = [
     "ReplayDrone",
     "ReplayStats",
     "ReplayVehicle",
+    "SerialConsoleServer",
     "scan_recording",
 ]

@@ -4,8 +4,10 @@ WifiLink, and decodes to the live stream (ReplayDigest: host times left out)."""
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -46,6 +48,39 @@ class LogDataSink:
         pass
 
 
+class Console:
+    """A console on a TCP socket, which pyserial opens as ``socket://``: prints a numbered
+    pose line every 50 ms, cut across writes so the serial link's line framing works."""
+
+    def __init__(self) -> None:
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"socket://127.0.0.1:{self.listener.getsockname()[1]}"
+
+    def _run(self) -> None:
+        conn, _ = self.listener.accept()
+        with conn:
+            i = 0
+            while not self.stop.wait(0.05):
+                line = f"prediction {i} x: {i * 0.01:.2f} y: 1.50 yaw: 0.25\n".encode()
+                try:
+                    conn.sendall(line[:7])
+                    conn.sendall(line[7:])
+                except OSError:
+                    return
+                i += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.listener.close()
+
+
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "tour.mcap"
@@ -61,14 +96,18 @@ def recording(tmp_path_factory):
         host, port = drone.cpx_address
         digest = ReplayDigest()
         logs = LogDataSink()
+        console = Console()
         session = Session(
-            SessionConfig(uri=drone.crtp_uri, wifi=f"{host}:{port}", output=path),
+            SessionConfig(
+                uri=drone.crtp_uri, wifi=f"{host}:{port}", serial=console.url, output=path
+            ),
             sinks=[digest, logs],
         )
         session.start()
         assert session.radio.wait_connected(15), "radio link did not connect to the mock"
         time.sleep(RECORD_S)
         final = session.stop()
+        console.close()
     assert sum(final["core"]["decode_errors"].values()) == 0
     return path, digest, logs
 
@@ -109,12 +148,14 @@ def test_through_the_mock_at_full_speed_gives_the_live_stream(recording):
     assert sum(core["decode_errors"].values()) == 0 and not core["queue_drops"]
     for kind in ("TofMeasurementFrame", "LogData", "ImageBuffer", "TimeSyncBuffer"):
         assert live.counts[kind] > 0, kind
+    assert live.links["serial"].counts["ConsoleLine"] > 50  # the console came along too
     assert replayed.counts == live.counts
     assert replayed.per_link == live.per_link
     assert replayed.hexdigest == live.hexdigest
     # the real links carried it: cflib and the TCP client
     assert result.final["links"]["crtp"]["packets_rx"] >= result.stats.crtp_sent
     assert result.final["links"]["cpx"]["bytes_rx"] == result.stats.cpx_bytes_sent
+    assert result.final["links"]["serial"]["bytes_rx"] == result.stats.serial_bytes_sent > 0
 
 
 def test_through_the_mock_at_the_recorded_pace(recording):
@@ -148,7 +189,7 @@ def test_block_ids_are_remapped_to_the_new_clients_blocks(recording):
     data carries the client's ids, with the recorded values."""
     path, _, live_logs = recording
     logs = LogDataSink()
-    with ReplayDrone(path) as drone:
+    with ReplayDrone(path, serial_port=None) as drone:  # no console: not needed here
         host, port = drone.cpx_address
         session = Session(
             SessionConfig(
