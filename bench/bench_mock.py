@@ -15,6 +15,10 @@ then prints:
 
 ``MOCK_BENCH_SECONDS`` (default 60) sets the run length; ``python -m bench.bench_mock
 --seconds 600`` runs the 10-minute check.
+
+``--hil N`` replaces the plain cflib client by a ground :class:`~groundstation.session.Session`
+running the model with N particles (the mock's GAP9 the same, booting with the link), and
+also prints how many RESULTS the ground reproduced bit for bit over the run.
 """
 
 from __future__ import annotations
@@ -52,7 +56,36 @@ def _cpx_reader(address: tuple[str, int], stop: threading.Event, counter: list[i
         sock.close()
 
 
-def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[str, float]:
+class _HilCount:
+    """Sink: HIL divergence messages of the ground session."""
+
+    def __init__(self) -> None:
+        self.results = 0
+        self.exact = 0
+        self.first_divergent: int | None = None
+        self.max_m = 0.0
+
+    def on_raw(self, pkt) -> None:
+        pass
+
+    def on_message(self, msg) -> None:
+        from groundstation.messages import HilDivergence
+
+        d = msg.payload
+        if isinstance(d, HilDivergence):
+            self.results += 1
+            self.exact += bool(d.bit_exact)
+            self.max_m = max(self.max_m, float(np.hypot(d.dx, d.dy)))
+            if not d.bit_exact and self.first_divergent is None:
+                self.first_divergent = d.frame_index
+
+    def close(self) -> None:
+        pass
+
+
+def run(
+    seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0, hil: int | None = None
+) -> dict[str, float]:
     import cflib.crtp
     from cflib.crazyflie import Crazyflie
     from cflib.crazyflie.log import LogConfig
@@ -66,20 +99,49 @@ def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[s
     log_packets = [0]
     app_packets = [0]
     rss: list[tuple[float, int]] = []
-    with MockDrone(udp_port=0, cpx_port=0, pattern="tour") as drone:
-        scf = SyncCrazyflie(drone.crtp_uri, cf=Crazyflie(rw_cache=None))
-        scf.open_link()
-        conf = LogConfig("state", period_in_ms=10)
-        for name in ("x", "y", "z", "roll", "pitch", "yaw"):
-            conf.add_variable(f"stateEstimate.{name}", "float")
-        conf.data_received_cb.add_callback(
-            lambda *_: log_packets.__setitem__(0, log_packets[0] + 1)
-        )
-        scf.cf.log.add_config(conf)
-        conf.start()
-        scf.cf.appchannel.packet_received.add_callback(
-            lambda _d: app_packets.__setitem__(0, app_packets[0] + 1)
-        )
+    options: dict[str, object] = {}
+    hil_sink = _HilCount()
+    session = scf = conf = None
+    if hil is not None:
+        from groundstation.mock.sim.gap9 import Gap9Config
+
+        options["gap9"] = Gap9Config(particle_num=hil)
+    with MockDrone(
+        udp_port=0,
+        cpx_port=0,
+        pattern="tour",
+        sim_options=options,
+        gap9_boot="power" if hil is None else "link",
+    ) as drone:
+        if hil is None:
+            scf = SyncCrazyflie(drone.crtp_uri, cf=Crazyflie(rw_cache=None))
+            scf.open_link()
+            conf = LogConfig("state", period_in_ms=10)
+            for name in ("x", "y", "z", "roll", "pitch", "yaw"):
+                conf.add_variable(f"stateEstimate.{name}", "float")
+            conf.data_received_cb.add_callback(
+                lambda *_: log_packets.__setitem__(0, log_packets[0] + 1)
+            )
+            scf.cf.log.add_config(conf)
+            conf.start()
+            scf.cf.appchannel.packet_received.add_callback(
+                lambda _d: app_packets.__setitem__(0, app_packets[0] + 1)
+            )
+        else:
+            from groundstation.links.radio import DEFAULT_LOG_BLOCKS, LogBlockSpec
+            from groundstation.model_stage import ModelConfig
+            from groundstation.session import Session, SessionConfig
+
+            state = LogBlockSpec("state", 10, DEFAULT_LOG_BLOCKS[0].variables)
+            config = SessionConfig(
+                uri=drone.crtp_uri,
+                model=ModelConfig(particle_num=hil),
+                log_blocks=(state, *DEFAULT_LOG_BLOCKS[1:]),
+            )
+            session = Session(config, sinks=[hil_sink])
+            session.start()
+            if session.radio is None or not session.radio.wait_connected(15.0):
+                raise RuntimeError("the ground session did not connect to the mock")
         reader = threading.Thread(
             target=_cpx_reader, args=(drone.cpx_address, stop, cpx_bytes), daemon=True
         )
@@ -97,9 +159,15 @@ def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[s
         tof_rate = drone.sim.config.tof_rate_hz
         max_step_late = sched.max_step_lateness_s
         images = sched.images
+        if session is not None:  # the server's counts: the session's link has no hooks here
+            log_packets[0] = drone.crtp.stats.log_packets
+            app_packets[0] = 8 * drone.crtp.stats.app_frames_tx
         stop.set()
-        conf.stop()
-        scf.close_link()
+        if session is not None:
+            session.stop()
+        else:
+            conf.stop()
+            scf.close_link()
         reader.join(timeout=2)
     expected = sim_t * stm32_rate * tof_rate
     # lateness of one frame a second over the whole run; medians per minute (or per tenth
@@ -138,6 +206,19 @@ def run(seconds: float, warmup_s: float = 10.0, sample_s: float = 2.0) -> dict[s
         "cflib_app_packets_per_s": app_packets[0] / sim_t,
         "cpx_mib": cpx_bytes[0] / 2**20,
         "images": images,
+        **(
+            {}
+            if hil is None
+            else {
+                "hil_particles": hil,
+                "hil_results": hil_sink.results,
+                "hil_bit_exact": hil_sink.exact,
+                "hil_first_divergent": -1
+                if hil_sink.first_divergent is None
+                else hil_sink.first_divergent,
+                "hil_max_divergence_m": hil_sink.max_m,
+            }
+        ),
     }
 
 
@@ -145,8 +226,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = float(os.environ.get("MOCK_BENCH_SECONDS", "60"))
     parser.add_argument("--seconds", type=float, default=default)
+    parser.add_argument(
+        "--hil", type=int, default=None, metavar="N",
+        help="run a ground session with the model (N particles) and count bit-exact RESULTS",
+    )  # fmt: skip
     args = parser.parse_args(argv if argv is not None else [])
-    result = run(args.seconds)
+    result = run(args.seconds, hil=args.hil)
     for key, value in result.items():
         print(f"mock.{key}: {value:.3f}" if isinstance(value, float) else f"mock.{key}: {value}")
 
