@@ -116,6 +116,12 @@ def register(subparsers: Any) -> None:
         help="add M metres to x and y of the odometry the MCL sees (HIL divergence test)",
     )  # fmt: skip
     gap9.add_argument(
+        "--gap9-float-boxes",
+        action="store_true",
+        help="fuse the float detections (up to 10) instead of what the int8 RESULTS boxes "
+        "decode to (the ground cannot reproduce that: HIL diverges)",
+    )
+    gap9.add_argument(
         "--gap9-boot",
         choices=("power", "link"),
         default="power",
@@ -198,6 +204,7 @@ def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
         perturbed=args.gap9_perturb,
         perturb_seed=args.gap9_perturb_seed,
         perturb_odometry_m=args.gap9_perturb_odometry,
+        quantize_detections=not args.gap9_float_boxes,
     )
     sim_options: dict[str, object] = {"camera": camera, "gap9": gap9}
     if nano_smcl:  # the app's cycle and degrees in the frame
@@ -224,7 +231,7 @@ def _gap9_text(drone) -> str:
     if not drone.sim.gap9.mcl_running:
         return "GAP9 without MCL"
     text = f"GAP9 MCL {gap9.particle_num} particles seed {gap9.effective_seed} {gap9.profile}"
-    if gap9.perturbed or gap9.perturb_odometry_m:
+    if gap9.perturbed or gap9.perturb_odometry_m or not gap9.quantize_detections:
         text += " (perturbed)"
     return text + f", deck boots at {drone.config.gap9_boot}"
 

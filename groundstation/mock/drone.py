@@ -648,6 +648,10 @@ class MockDrone:
         ]
         if cpx:
             parts.append(f"dropped={cpx['messages_dropped']}")
+        if self.persona is not None:
+            parts.append(f"console={self.schedule.console_results}")
+        elif not self._gap9_on:
+            parts.append("deck off (boots with the link)")
         if self.faults.plan.rules:
             parts.append(
                 f"faults lost={lost.lost} dup={lost.duplicated} down={lost.dropped_while_down}"

@@ -58,6 +58,7 @@ def test_image_and_gap9_options_reach_the_simulation():
     assert config.gap9_boot == "link" and config.truth_out == "t.csv"
     assert not _config("--gap9-no-mcl").sim_options["gap9"].mcl
     assert not _config("--no-render").sim_options["camera"].render
+    assert not _config("--gap9-float-boxes").sim_options["gap9"].quantize_detections
     assert _config("--gap9-perturb").sim_options["gap9"].effective_seed == 14
 
 

@@ -127,7 +127,6 @@ def test_high_level_takeoff_go_to_land_follows_the_commands(drone):
         # cflib's supervisor reads it (each read waits 0.2 s at most and then answers 0, so
         # a loaded machine gets another try)
         assert wait_for(lambda: cf.supervisor.read_bitfield() & 0b11000 == 0b11000, timeout=2)
-        assert wait_for(lambda: cf.supervisor.read_bitfield() != 0, timeout=2)
         assert cf.supervisor.is_flying and cf.supervisor.can_fly and not cf.supervisor.is_locked
         target = (0.6 * dx, 0.6 * dy)
         hl.go_to(target[0], target[1], 0.5, 0.0, 2.0)
