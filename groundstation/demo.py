@@ -118,7 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     truth_path = args.truth or args.output.with_name(args.output.stem + "-truth.csv")
     args.output.parent.mkdir(parents=True, exist_ok=True)
 
-    from groundstation.evaluate import evaluate, model_trajectory, plot, write_truth
+    from groundstation.evaluate import (
+        evaluate,
+        model_trajectory,
+        plot,
+        recorded_trajectory,
+        write_truth,
+    )
     from groundstation.mock.drone import MockDrone
     from groundstation.model_stage import ModelConfig
     from onboard_model.map import SemanticMap
@@ -208,11 +214,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("groundstation.model_stage").setLevel(logging.ERROR)
     logging.getLogger("groundstation.core").setLevel(logging.ERROR)  # its decode errors, too
     smap = SemanticMap.lab()
-    # re-run as the bridge ran (with --detector ground the detector runs inline on every
-    # recorded image, where the live bridge may have dropped one while busy)
-    traj = model_trajectory(
-        args.output, ModelConfig(particle_num=args.particles), smap, detector=args.detector
-    )
+    if args.detector == "ground":
+        traj = recorded_trajectory(args.output)
+        print("  (the poses the bridge computed live: a re-run cannot repeat when the ground "
+              "detector's results arrived)")  # fmt: skip
+    else:  # the model re-run from the raw packets: bit-exact with what the bridge did live
+        traj = model_trajectory(args.output, ModelConfig(particle_num=args.particles), smap)
     result = evaluate(traj, read_truth(truth_path))
     plot(plot_path, smap, traj, read_truth(truth_path), result, title="make demo: mock lab tour")
     _print_evaluation(result)

@@ -115,6 +115,78 @@ def model_trajectory(
     )
 
 
+class _FrameTimes:
+    """Collects each ToF frame's host time, tick and odometry (no model)."""
+
+    def __init__(self) -> None:
+        self.t_ns: list[int] = []
+        self.ticks: list[int] = []
+        self.odom: list[tuple[float, float, float]] = []
+
+    def on_raw(self, pkt) -> None:
+        pass
+
+    def on_message(self, msg: Decoded) -> None:
+        p = msg.payload
+        if isinstance(p, spi.TofMeasurementFrame):
+            self.t_ns.append(msg.t_host_ns)
+            self.ticks.append(p.tick_ms)
+            self.odom.append((p.odometry.x, p.odometry.y, p.odometry.yaw))
+
+    def close(self) -> None:
+        pass
+
+
+def recorded_trajectory(path: str | Path) -> Trajectories | None:
+    """The model poses the live bridge recorded on ``/model/pose``, each assigned to the ToF
+    frame it followed, or None if the recording has none.
+
+    A pose the model derived from a frame is stamped with that frame's host time, so the
+    model after frame k is the last recorded pose stamped before frame k + 1. This is what the
+    bridge computed live, including a ground detector's results fused wherever they arrived
+    (a re-run cannot reproduce that timing; for the onboard detector the two are identical).
+    """
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from mcap.reader import make_reader
+
+    from groundstation.recording.reader import anchor_from_metadata, read_metadata
+
+    anchor = anchor_from_metadata(read_metadata(path))
+    t_pose: list[int] = []
+    poses: list[tuple[float, float, float]] = []
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/model/pose"]):
+            m = PoseInFrame()
+            m.ParseFromString(message.data)
+            q = m.pose.orientation
+            yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+            t = anchor.to_monotonic_ns(message.log_time) if anchor else message.log_time
+            t_pose.append(t)
+            poses.append((m.pose.position.x, m.pose.position.y, yaw))
+    if not poses:
+        return None
+    frames = _FrameTimes()
+    loop = CoreLoop([frames], SessionDecoder())
+    for pkt in iter_raw_packets(path, log_time_order=False):
+        loop.process(pkt)
+    loop.stop()
+    order = np.argsort(np.array(t_pose, dtype=np.int64), kind="stable")
+    tp = np.array(t_pose, dtype=np.int64)[order]
+    pa = np.array(poses, dtype=np.float64).reshape(-1, 3)[order]
+    # frame k's slot holds the model as it was just before frame k + 1 arrived: its own pose
+    # and any fuse that followed it (what model_trajectory records, too)
+    t_frames = np.array(frames.t_ns, dtype=np.int64)
+    bounds = np.append(t_frames[1:], np.iinfo(np.int64).max)
+    idx = np.searchsorted(tp, bounds, side="left") - 1
+    model = np.full((len(idx), 3), np.nan)
+    model[idx >= 0] = pa[idx[idx >= 0]]
+    return Trajectories(
+        np.array(frames.ticks, dtype=np.int64),
+        model,
+        np.array(frames.odom, dtype=np.float64).reshape(-1, 3),
+    )
+
+
 def read_truth(path: str | Path) -> np.ndarray:
     """(n, 5) tick_ms, x, y, z, yaw from a truth CSV (header line required)."""
     with open(path, newline="") as f:

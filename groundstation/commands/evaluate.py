@@ -7,7 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from groundstation.evaluate import evaluate, model_trajectory, plot, read_truth
+from groundstation.evaluate import (
+    evaluate,
+    model_trajectory,
+    plot,
+    read_truth,
+    recorded_trajectory,
+)
 from groundstation.model_stage import ModelConfig
 from groundstation.recording.reader import RecordingError, read_metadata
 from onboard_model.map import SemanticMap
@@ -41,6 +47,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="what feeds the camera fuse in the re-run (default: as the recording's run did, "
         "else onboard)",
     )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="evaluate the poses the bridge recorded live (/model/pose) instead of re-running "
+        "the model (the default for recordings made with --detector ground)",
+    )
     p.set_defaults(func=run)
 
 
@@ -68,7 +80,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from(args, meta.get("model", {}))
     smap = SemanticMap.from_npz(args.map) if args.map else SemanticMap.lab()
     detector = args.detector or str(meta.get("run", {}).get("detector", "onboard"))
-    traj = model_trajectory(args.file, cfg, smap, detector=detector)
+    traj = None
+    if args.live or (detector == "ground" and args.detector is None):
+        traj = recorded_trajectory(args.file)
+        if traj is None:
+            print("error: the recording has no /model/pose channel to evaluate", file=sys.stderr)
+            return 1
+        print("evaluating the poses the bridge recorded live", file=sys.stderr)
+    if traj is None:
+        traj = model_trajectory(args.file, cfg, smap, detector=detector)
     result = evaluate(traj, truth, threshold=args.threshold)
     if args.plot:
         plot(args.plot, smap, traj, truth, result, title=args.file.name)

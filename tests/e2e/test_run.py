@@ -12,13 +12,16 @@ import sys
 import time
 from collections import Counter
 
+import numpy as np
 import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from groundstation.evaluate import model_trajectory, recorded_trajectory
 from groundstation.mock.drone import MockDrone
 from groundstation.mock.sim.camera import CameraConfig
 from groundstation.mock.sim.gap9 import Gap9Config
+from groundstation.model_stage import ModelConfig
 from groundstation.zenoh_bridge.config import loopback_config
 from tests.zenoh_bridge.conftest import Collector, free_port, wait_for, wait_matched
 
@@ -47,7 +50,9 @@ def test_run_publishes_poses_records_and_stops_on_ctrl_c(tmp_path):
     }
     out_file = tmp_path / "run.mcap"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with MockDrone(udp_port=0, cpx_port=0, pattern="tour", sim_options=options) as drone:
+    with MockDrone(
+        udp_port=0, cpx_port=0, pattern="tour", sim_options=options, gap9_boot="link"
+    ) as drone:
         host, port = drone.cpx_address
         proc = _start_run(drone, endpoint, "--wifi", f"{host}:{port}", "-o", str(out_file))
         client = zenoh.open(loopback_config(listen=[], connect=[endpoint]))
@@ -76,6 +81,16 @@ def test_run_publishes_poses_records_and_stops_on_ctrl_c(tmp_path):
         counts = Counter(ch.topic for _, ch, _ in reader.iter_messages())
     assert counts["/model/pose"] > 10
     assert any(topic.startswith("/raw/") for topic in counts), counts
+    # what the bridge computed live is what the model computes again from the raw packets
+    live = recorded_trajectory(out_file)
+    rerun = model_trajectory(out_file, ModelConfig(particle_num=PARTICLES))
+    assert live is not None and len(live.tick_ms) == len(rerun.tick_ms) > 50
+    assert (live.tick_ms == rerun.tick_ms).all()
+    both = np.isfinite(live.model[:, 0]) & np.isfinite(rerun.model[:, 0])
+    assert both.sum() > 0.9 * len(both)
+    # x, y bit for bit; yaw went through a quaternion in the Foxglove pose
+    assert (live.model[both, :2] == rerun.model[both, :2]).all()
+    assert np.abs(live.model[both, 2] - rerun.model[both, 2]).max() < 1e-9
 
 
 def _declare(client: zenoh.Session, got: Collector) -> bool:
