@@ -22,7 +22,7 @@ simulated drone uses, so the ground station's real ``RadioLink`` (cflib over UDP
 
 What comes out on the ground is then the recorded decoded stream except for host time: the
 packets are received anew, so ``t_host_ns`` and everything the clock model derives from it
-(``t_device_host_ns``) differ, and the two links interleave differently. :class:`ReplayDigest`
+(``t_device_host_ns``) differ, and the links interleave differently. :class:`ReplayDigest`
 fingerprints exactly what is preserved: per link, every decoded message in order with its
 host stamps left out (device stamps, ticks and payloads kept), without the status messages
 and the connect exchange's version replies, which the replay drone answers live.
@@ -57,7 +57,7 @@ from protocol.errors import DecodeError
 
 log = logging.getLogger(__name__)
 
-# CRTP downlink the replay re-emits: (port, channel or None for every channel)
+# CRTP downlink the replay re-emits besides the console (port 0, every channel)
 _REPLAYED = {(Port.LOGGING, LogChannel.DATA), (Port.PLATFORM, PlatformChannel.APPCHANNEL)}
 FLOW_WINDOW = 128  # CRTP packets in flight to the client at most (UDP has no backpressure)
 FLOW_WAIT_S = 0.2  # then assume the missing ones were lost and go on
