@@ -58,7 +58,6 @@ its own frames ``hil_timeout_s`` = 0.5 s after the last injection).
 from __future__ import annotations
 
 import copy
-import hashlib
 import logging
 import math
 import os
@@ -67,8 +66,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 from groundstation.links.radio import RadioLink
 from groundstation.messages import Decoded, OnboardPose
@@ -185,46 +182,13 @@ def _wrap(a: float) -> float:
 
 
 def clone_mcl(mcl: OnboardMcl) -> OnboardMcl:
-    """An independent copy of a live MCL's state (particles, RNG, odometry, last ranges...).
-
-    The map and the derived constants are shared (never written); every array, list or
-    tuple of arrays the MCL holds is copied.
-    """
-    twin = copy.copy(mcl)
-    for name, value in vars(mcl).items():
-        if isinstance(value, np.ndarray):
-            setattr(twin, name, value.copy())
-        elif isinstance(value, tuple) and any(isinstance(v, np.ndarray) for v in value):
-            setattr(twin, name, tuple(np.copy(v) for v in value))
-        elif isinstance(value, list | dict):
-            setattr(twin, name, copy.deepcopy(value))
-    twin.snapshots = False  # candidates are thrown away: no per-event particle copies
-    return twin
-
-
-# What an MCL's future depends on is everything but these: shared read-only data, hooks,
-# the resample scratch buffer (fully rewritten before it is read) and per-step diagnostics.
-_NOT_STATE = frozenset(
-    {"map", "constants", "_timer", "init_event", "snapshots", "_nxt", "_row_info"}
-)
+    """An independent copy of a live MCL's state (:meth:`OnboardMcl.clone`)."""
+    return mcl.clone()
 
 
 def mcl_fingerprint(mcl: OnboardMcl) -> bytes:
     """A digest of a live MCL's state: equal digests, equal futures for equal inputs."""
-    h = hashlib.sha256()
-    for name in sorted(vars(mcl)):
-        if name in _NOT_STATE:
-            continue
-        value = getattr(mcl, name)
-        h.update(name.encode())
-        if isinstance(value, np.ndarray):
-            h.update(value.dtype.str.encode() + repr(value.shape).encode() + value.tobytes())
-        elif isinstance(value, tuple) and any(isinstance(v, np.ndarray) for v in value):
-            for v in value:
-                h.update(np.asarray(v).tobytes())
-        else:
-            h.update(repr(value).encode())
-    return h.digest()
+    return mcl.state_digest()
 
 
 Pose3 = tuple[float, float, float]

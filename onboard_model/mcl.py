@@ -16,6 +16,7 @@ it (``offline_schedule``) reproduces the offline events exactly in the ``intende
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 import time
@@ -271,6 +272,45 @@ class OnboardMcl:
         self._step, self._fusion = 1, 2
         self._pred = self._get_prediction()
         return self._event("init", -1, -1, self._pred, None, 0)
+
+    # What the filter's future does not depend on: shared read-only data, hooks, the resample
+    # scratch buffer (fully rewritten before it is read) and per-step diagnostics.
+    _NOT_STATE = frozenset(
+        {"map", "constants", "_timer", "init_event", "snapshots", "_nxt", "_row_info"}
+    )
+
+    def clone(self) -> OnboardMcl:
+        """An independent copy of the filter's state (particles, RNG, odometry, ranges...),
+        sharing the map and its constants (never written). Per-event snapshots are off in
+        the copy: clones are for trying a branch (HIL fuse points), not for tracing."""
+        twin = copy.copy(self)
+        for name, value in vars(self).items():
+            if isinstance(value, np.ndarray):
+                setattr(twin, name, value.copy())
+            elif isinstance(value, tuple) and any(isinstance(v, np.ndarray) for v in value):
+                setattr(twin, name, tuple(np.copy(v) for v in value))
+            elif isinstance(value, list | dict):
+                setattr(twin, name, copy.deepcopy(value))
+        twin.snapshots = False
+        return twin
+
+    def state_digest(self) -> bytes:
+        """SHA-256 over everything the filter's future depends on: two filters with equal
+        digests give equal outputs for equal inputs."""
+        h = hashlib.sha256()
+        for name in sorted(vars(self)):
+            if name in self._NOT_STATE:
+                continue
+            value = getattr(self, name)
+            h.update(name.encode())
+            if isinstance(value, np.ndarray):
+                h.update(value.dtype.str.encode() + repr(value.shape).encode() + value.tobytes())
+            elif isinstance(value, tuple) and any(isinstance(v, np.ndarray) for v in value):
+                for v in value:
+                    h.update(np.asarray(v).tobytes())
+            else:
+                h.update(repr(value).encode())
+        return h.digest()
 
     @property
     def prediction(self) -> tuple[float, float, float]:
