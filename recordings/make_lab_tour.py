@@ -79,12 +79,14 @@ def main(argv: list[str] | None = None) -> int:
             session.stop()
             print("error: the radio link did not connect to the mock", file=sys.stderr)
             return 1
+        # our own tracker: rates are per sampler (the session's status thread has its own)
+        tracker = StatusTracker(session)
         t_end = time.monotonic() + args.duration
         while (now := time.monotonic()) < t_end:
             time.sleep(min(1.0, t_end - now))
             # The drone keeps only the last 512 true poses: collect them as we go.
             truth.update(drone.tof_truth)
-            print("\r" + StatusTracker.line(session.tracker.sample()), end="", file=sys.stderr)
+            print("\r" + StatusTracker.line(tracker.sample()), end="", file=sys.stderr)
         final = session.stop()
         truth.update(drone.tof_truth)
     print(file=sys.stderr)
