@@ -134,7 +134,7 @@ class _ProgressBar:
         self.out = out
         self.span_s = span_s
         self.tty = out.isatty()
-        self.last_line = 0.0
+        self.last_line = time.monotonic()  # a log file: the first line after 5 s
 
     def update(self, rel: float, stats: ReplayStats) -> None:
         frac = min(rel / self.span_s, 1.0) if self.span_s > 0 else 0.0
