@@ -123,10 +123,11 @@ def register(subparsers: Any) -> None:
     )
     gap9.add_argument(
         "--gap9-boot",
-        choices=("power", "link"),
+        choices=("power", "link", "hil"),
         default="power",
-        help="the deck runs from the start (power, default) or boots when a ground link "
-        "connects (link: exact HIL from the first frame)",
+        help="the deck runs from the start (power, default), boots when a ground link "
+        "connects (link: exact HIL on the live frames), or with the first frame of each "
+        "HIL injection run, answering no RESULTS before the first (hil: groundstation hil)",
     )
     parser.add_argument(
         "--truth-out",

@@ -60,6 +60,7 @@ log = logging.getLogger(__name__)
 RADIO_RSSI_DBM = 40  # radio.rssi is the RSSI as a positive number (-40 dBm: a close link)
 
 FIRMWARES = ("bridge", "nano-smcl")
+GAP9_BOOTS = ("power", "link", "hil")
 # the published Nano-SMCL app's cycle (test_tof.c): vTaskDelay(70 ms), then four sensor reads
 NANO_SMCL_APP_DELAY_MS = 70
 
@@ -83,7 +84,9 @@ class MockDroneConfig:
     # "power": the GAP9 deck runs from the mock's start; "link": it boots (MCL initialised
     # from its seed) when a ground link first connects, and until then no exchange with it
     # reaches the ground, so a model started with the ground session sees every frame the
-    # GAP9 fused (exact HIL against a live mock)
+    # GAP9 fused (exact HIL against a live mock); "hil": it boots with the first frame of
+    # each HIL injection run (atomically with applying it) and answers no RESULTS before
+    # the first run, so `groundstation hil` compares from a fresh deck
     gap9_boot: str = "power"
     # CSV ``tick_ms,x,y,z,yaw`` of the true pose at every TOF frame (what
     # ``groundstation.evaluate.read_truth`` reads), flushed row by row
@@ -185,10 +188,11 @@ class _SimVehicle:
     def inject_frame(self, frame: bytes) -> None:
         """HIL: a frame from the ground goes to the GAP9 in place of the STM32's own."""
         drone = self._drone
-        if not drone.gap9_on or drone.persona is not None:  # no deck, or no bridge app
+        if not drone.deck_on or drone.persona is not None:  # no deck, or no bridge app
             drone.schedule.rejected_frames += 1
             return
         with drone.lock:
+            drone.boot_for_injection(frame)
             accepted = drone.sim.inject_frame(frame)
         if accepted:
             drone.schedule.injected_frames += 1
@@ -278,10 +282,12 @@ class MockDrone:
             raise ValueError(f"stream must be 'streamer' or 'aideck', got {config.stream!r}")
         if config.pattern is not None and config.trajectory is not None:
             raise ValueError("give a pattern or a trajectory, not both")
-        if config.gap9_boot not in ("power", "link"):
-            raise ValueError(f"gap9_boot must be 'power' or 'link', got {config.gap9_boot!r}")
+        if config.gap9_boot not in GAP9_BOOTS:
+            raise ValueError(f"gap9_boot must be one of {GAP9_BOOTS}, got {config.gap9_boot!r}")
         if config.firmware not in FIRMWARES:
             raise ValueError(f"firmware must be one of {FIRMWARES}, got {config.firmware!r}")
+        if config.firmware == "nano-smcl" and config.gap9_boot == "hil":
+            raise ValueError("the nano-smcl firmware takes no HIL injection: gap9_boot 'hil'")
         self.config = config
         self.map = _load_map(config.map_path)
         self.faults = Faults.from_spec(config.faults, seed=config.seed)
@@ -344,7 +350,15 @@ class MockDrone:
         self._t_start = 0.0
         self._last_time_sync_t = -1e9
         self._started = False
+        # the deck exchanges frames with the STM32 (off only before a "link" boot) / its
+        # RESULTS reach the ground (off before a "link" or the first "hil" boot)
+        self._deck_on = config.gap9_boot != "link"
         self._gap9_on = config.gap9_boot == "power"
+        self._last_injection_t: float | None = None
+        self.gap9_boots = 0  # restarts by gap9_boot "link" / "hil"
+        # simulation time of the last boot: a RESULTS fused before it (by the previous GAP9)
+        # and still on its way when the boot happened never reaches the ground
+        self._boot_t = -1.0
         self.truth_writer: TruthWriter | None = None
 
     # lifecycle ----------------------------------------------------------------------
@@ -468,19 +482,43 @@ class MockDrone:
 
     @property
     def gap9_on(self) -> bool:
-        """Whether the GAP9 deck runs (always, unless ``gap9_boot="link"`` and no ground
-        link has connected yet)."""
+        """Whether the GAP9's RESULTS reach the ground (always with ``gap9_boot="power"``;
+        after its boot with ``"link"`` and ``"hil"``)."""
         return self._gap9_on
+
+    @property
+    def deck_on(self) -> bool:
+        """Whether the deck exchanges frames with the STM32 (all but a ``"link"`` deck
+        waiting for the link)."""
+        return self._deck_on
+
+    def boot_for_injection(self, frame: bytes) -> None:
+        """``gap9_boot="hil"``: the first valid frame of an injection run (no injection for
+        ``hil_timeout_s`` before it) restarts the GAP9, before it is applied. Call with
+        :attr:`lock` held, right before ``sim.inject_frame(frame)``."""
+        if self.config.gap9_boot != "hil" or not _injectable(frame):
+            return
+        sim = self.sim
+        last = self._last_injection_t
+        if last is None or sim.t - last > sim.config.hil_timeout_s:
+            sim.restart_gap9()
+            self._gap9_on = True
+            self._boot_t = sim.t
+            self.gap9_boots += 1
+            log.info("GAP9 deck booted into a HIL run")
+        self._last_injection_t = sim.t
 
     def step_once(self, t: float) -> None:
         """Advance the simulation to ``t`` and send what it produced (one tick)."""
         # Decided once per step, before the simulation moves, so that every frame the new
         # GAP9 receives is one this step or a later one forwards.
-        boot = not self._gap9_on and self.crtp.link_connected()
+        boot = not self._deck_on and self.crtp.link_connected()
         with self.lock:
             if boot:
                 self.sim.restart_gap9()
-                self._gap9_on = True
+                self._deck_on = self._gap9_on = True
+                self._boot_t = self.sim.t
+                self.gap9_boots += 1
                 log.info("GAP9 deck booted with the ground link")
             while self._clock_steps and self._clock_steps[0].t_s <= t:
                 clock_step = self._clock_steps.pop(0)
@@ -494,14 +532,18 @@ class MockDrone:
                 log.exception("mock drone could not send %s", type(event).__name__)
         self.crtp.service()
 
+    def _answers(self, results: ev.ResultsEvent | None) -> bool:
+        """Whether a RESULTS goes to the ground: the deck answers, and this GAP9 fused it."""
+        return results is not None and self._gap9_on and results.t_stamp > self._boot_t
+
     def _route(self, event: ev.SimEvent) -> None:
         if isinstance(event, ev.TofEvent):
             if self.persona is not None:
                 self._persona_exchange(event)
-            elif self._gap9_on:
+            elif self._deck_on:
                 # The RESULTS this exchange carried go down first: the GAP9 fused them after
                 # the previous TOF frame and before this one (model_stage.py, the contract).
-                if event.results is not None:
+                if self._answers(event.results):
                     self.crtp.forward_gap9_frame(results_frame(event.results).encode())
                 frame = TofMeasurementFrame(
                     event.tick_ms & 0xFFFFFFFF,
@@ -517,11 +559,11 @@ class MockDrone:
             if sched.tof_frames % 15 == 0:
                 sched.lateness_history.append((event.t, lateness))
             self.tof_truth.append((event.tick_ms, event.true_pose))
-            if event.results is not None and self._gap9_on:
+            if self._answers(event.results):
                 self.results_truth.append((event.tick_ms, event.results))
             if self.truth_writer is not None:
                 self.truth_writer.write(event.tick_ms, event.true_pose)
-        elif not self._gap9_on:
+        elif not self._deck_on:
             return  # the deck is off: no SPI exchange, no images, no CPX buffers
         elif isinstance(event, ev.TimestampEvent):
             if self.persona is None:
@@ -541,7 +583,7 @@ class MockDrone:
             if self.cpx is not None and self.cpx.send_packets(self._image_packets(event)):
                 self.schedule.images += 1
         elif isinstance(event, ev.ResultsEvent):
-            if self.cpx is not None and self.config.stream == "streamer":
+            if self.cpx is not None and self.config.stream == "streamer" and self._answers(event):
                 message = streamer.ResultsBuffer(results_frame(event), event.t_gap9_us)
                 if self.cpx.send_packets(streamer.encode_message(message)):
                     self.schedule.results += 1
@@ -560,7 +602,7 @@ class MockDrone:
             self._persona_last_tick = event.tick_ms
             persona.on_tof_frame(event.tick_ms, event.ranges_mm)
         results = event.results
-        if results is None or not self._gap9_on or not self.crtp.link_connected():
+        if not self._answers(results) or not self.crtp.link_connected():
             return
         for payload in persona.console_payloads(results.boxes, results.pose):
             self.crtp.send(PORT_CONSOLE, 0, payload)
@@ -650,13 +692,20 @@ class MockDrone:
             parts.append(f"dropped={cpx['messages_dropped']}")
         if self.persona is not None:
             parts.append(f"console={self.schedule.console_results}")
-        elif not self._gap9_on:
+        elif not self._deck_on:
             parts.append("deck off (boots with the link)")
+        elif not self._gap9_on:
+            parts.append("deck waits for HIL")
         if self.faults.plan.rules:
             parts.append(
                 f"faults lost={lost.lost} dup={lost.duplicated} down={lost.dropped_while_down}"
             )
         return "  ".join(parts)
+
+
+def _injectable(frame: bytes) -> bool:
+    """A frame ``Simulation.inject_frame`` applies: 210 bytes, markers, TIMESTAMP or TOF."""
+    return len(frame) == 210 and frame[0] == 0x53 and frame[-1] == 0x45 and frame[1] in (0, 1)
 
 
 def nano_smcl_sim_defaults(options: Mapping[str, object], read_ms: int = 3) -> dict[str, object]:
@@ -693,6 +742,7 @@ def results_frame(event: ev.ResultsEvent) -> ResultsFrame:
 
 __all__ = [
     "FIRMWARES",
+    "GAP9_BOOTS",
     "LOG_VARIABLES",
     "MockDrone",
     "MockDroneConfig",

@@ -102,3 +102,62 @@ def test_a_perturbed_gap9_diverges_from_its_first_results():
     assert len(div) >= 5
     assert not div[0].bit_exact
     assert all(d.first_divergent_frame == 0 for d in div)
+
+
+def test_gap9_boot_hil_starts_a_fresh_deck_with_each_injection_run():
+    from protocol.appchannel import Fragmenter, Reassembler
+    from protocol.spi import Odometry, TimestampFrame, TofMeasurementFrame, decode_frame
+    from tests.mock.conftest import close_cflib, open_cflib
+
+    options = {
+        "gap9": Gap9Config(particle_num=256, seed=SEED),
+        "camera": CameraConfig(render=False),
+    }
+    with MockDrone(udp_port=0, cpx_port=None, pattern="tour", seed=3, gap9_boot="hil",
+                   sim_options=options) as drone:  # fmt: skip
+        assert drone.deck_on and not drone.gap9_on
+        scf = open_cflib(drone.crtp_uri)
+        frames: list[object] = []
+        reassembler = Reassembler()
+        lock = threading.Lock()
+
+        def on_packet(data: bytes) -> None:
+            with lock:
+                frames.extend(
+                    decode_frame(m) for m in reassembler.push(bytes(data), time.monotonic())
+                )
+
+        def injection_run(base_tick: int) -> None:
+            fragmenter = Fragmenter()
+            for k in range(12):
+                tick = base_tick + 67 * k
+                for frame in (TimestampFrame(tick).encode(), TofMeasurementFrame(
+                        tick, Odometry(0.01 * k, 0, 0.8, 0, 0, 0), (1500,) * 88).encode()):  # fmt: skip
+                    for fragment in fragmenter.fragment(frame):
+                        scf.cf.appchannel.send_packet(fragment)
+                time.sleep(0.067)
+
+        try:
+            scf.cf.appchannel.packet_received.add_callback(on_packet)
+            time.sleep(1.0)  # the deck waits for HIL: the STM32's frames go down, no RESULTS
+            with lock:
+                assert any(isinstance(f, TofMeasurementFrame) for f in frames)
+                assert not any(isinstance(f, ResultsFrame) for f in frames)
+            deck_before = drone.sim.gap9
+            injection_run(9_000_000)
+            assert wait_for(lambda: drone.schedule.injected_frames == 24, timeout=5)
+            first = drone.sim.gap9
+            assert first is not deck_before and drone.gap9_on and drone.gap9_boots == 1
+            assert first.tof_frames == 12  # only the injected ones: it booted with the first
+            assert first.sync_tick_ms == 9_000_000 + 67 * 11
+            assert wait_for(lambda: drone.results_truth, timeout=2)
+            assert all(r.t_stamp > drone._boot_t for _, r in drone.results_truth)
+            time.sleep(0.8)  # > hil_timeout_s: the next injection is a new run
+            injection_run(12_000_000)
+            assert wait_for(lambda: drone.schedule.injected_frames == 48, timeout=5)
+            assert drone.sim.gap9 is not first and drone.gap9_boots == 2
+            assert drone.sim.gap9.tof_frames == 12
+        finally:
+            close_cflib(scf)
+        with lock:
+            assert any(isinstance(f, ResultsFrame) for f in frames)  # answers after the boot
