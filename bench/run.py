@@ -1,9 +1,10 @@
 """Run every benchmark module ``bench/bench_*.py`` (each has ``main() -> None``) and print
-its numbers and wall time. Benchmarks measure; they never assert.
+its numbers and wall time, each in a fresh interpreter. Benchmarks measure; they never
+assert.
 
-    python -m bench.run                 # all, short settings (about 6-8 minutes on 2 cores)
+    python -m bench.run                 # all, short settings (about 5-6 minutes on 2 cores)
     python -m bench.run core bridge     # only these (``core`` or ``bench_core``)
-    python -m bench.run --long          # the figures of docs/performance.md (about 20 min)
+    python -m bench.run --long          # the figures of docs/performance.md (about 25 minutes)
     python -m bench.run --list
 
 The short settings shorten the long benchmarks through their environment variables; a
@@ -18,6 +19,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import subprocess
 import sys
 import time
 import traceback
@@ -27,9 +29,9 @@ import bench
 # variable: (short, long)
 SETTINGS: dict[str, tuple[str, str]] = {
     "BENCH_CORE_MINUTES": ("1", "10"),  # bench_core: the replayed recording's length
-    "BENCH_BRIDGE_SECONDS": ("20", "60"),  # bench_bridge: latency window per mock mode
+    "BENCH_BRIDGE_SECONDS": ("30", "60"),  # bench_bridge: latency window per mock mode
     "BENCH_BRIDGE_IDLE_SECONDS": ("10", "30"),  # bench_bridge: idle CPU window per case
-    "MOCK_BENCH_SECONDS": ("30", "600"),  # bench_mock: the mock's long-run health
+    "MOCK_BENCH_SECONDS": ("60", "600"),  # bench_mock: the mock's long-run health
 }
 
 
@@ -39,11 +41,32 @@ def bench_names() -> list[str]:
     )
 
 
+def run_one(name: str, *, isolated: bool = True) -> bool:
+    """Runs ``bench.<name>.main()``; False if it failed. ``isolated``: in a fresh interpreter,
+    so that no benchmark sees another's leftovers (threads, cflib drivers, logging levels,
+    numba and onnxruntime thread pools, a fragmented heap)."""
+    if isolated:
+        code = f"import bench.{name} as m; m.main()"
+        root = os.path.dirname(os.path.abspath(bench.__path__[0]))  # where ``bench`` imports from
+        proc = subprocess.run([sys.executable, "-c", code], cwd=root, check=False)
+        return proc.returncode == 0
+    try:
+        importlib.import_module(f"bench.{name}").main()
+    except Exception:  # noqa: BLE001 - one broken benchmark must not hide the others
+        traceback.print_exc()
+        return False
+    finally:
+        sys.stdout.flush()
+    return True
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.splitlines()[0])
     p.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     p.add_argument("--long", action="store_true", help="the long settings (docs figures)")
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--same-process", action="store_true",
+                   help="run them all in this interpreter (default: each in a fresh one)")  # fmt: skip
     args = p.parse_args(argv)
     names = bench_names()
     if args.list:
@@ -68,12 +91,8 @@ def main(argv: list[str]) -> int:
             continue
         print(f"== {name}", flush=True)
         t = time.perf_counter()
-        try:
-            importlib.import_module(f"bench.{name}").main()
-        except Exception:  # noqa: BLE001 - one broken benchmark must not hide the others
-            traceback.print_exc()
+        if not run_one(name, isolated=not args.same_process):
             failed.append(name)
-        sys.stdout.flush()
         print(f"-- {name}: {time.perf_counter() - t:.1f} s", flush=True)
     print(
         f"== all: {time.perf_counter() - t_all:.1f} s"

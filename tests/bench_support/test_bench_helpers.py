@@ -28,8 +28,9 @@ def test_run_refuses_an_unknown_name() -> None:
         bench_run.main(["no_such_bench"])
 
 
+@pytest.mark.parametrize("flags", [[], ["--same-process"]])
 def test_run_short_settings_keep_what_the_environment_says(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    flags: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     for var in bench_run.SETTINGS:
         monkeypatch.delenv(var, raising=False)
@@ -37,7 +38,7 @@ def test_run_short_settings_keep_what_the_environment_says(
     monkeypatch.setenv("BENCH_CORE_MINUTES", "0.5")
     # A benchmark that fails is reported and the run goes on: exit status 1.
     monkeypatch.setattr(bench_run, "bench_names", lambda: ["bench_broken"])
-    assert bench_run.main([]) == 1
+    assert bench_run.main(flags) == 1
     out = capsys.readouterr().out
     assert "BENCH_CORE_MINUTES=0.5" in out
     assert os.environ["BENCH_BRIDGE_SECONDS"] == bench_run.SETTINGS["BENCH_BRIDGE_SECONDS"][0]
