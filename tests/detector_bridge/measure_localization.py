@@ -118,7 +118,8 @@ def main() -> int:
               f"precision {truth.correct}/{truth.boxes} = {truth.correct / max(truth.boxes, 1):.2f}")  # fmt: skip
     if e.size:
         t, err = e[:, 0], e[:, 1]
-        for lo, hi in ((0, 20), (20, 40), (40, 60), (60, 80), (80, 110)):
+        for lo in range(0, int(t[-1]) + 1, 20):
+            hi = lo + 20
             sel = (t >= lo) & (t < hi)
             if sel.any():
                 print(f"  t {lo:3d}-{hi:3d} s: median error {np.median(err[sel]):.2f} m, "

@@ -38,6 +38,7 @@ DEFAULT_K_INV = (0.00170269, 0.0, -0.20700302, 0.0, 0.0016986, -0.14943851, 0.0,
 FORMAT_BAYER = 0
 FORMAT_JPEG = 1
 OBJECT_STYLES = ("boxes", "patches")
+_TUNING_GRID = 6
 
 # (bottom, top) height in metres of each class, for the vertical extent of boxes
 CLASS_HEIGHTS: tuple[tuple[float, float], ...] = (
@@ -317,17 +318,103 @@ def bayer_bggr10(image_bgr: np.ndarray) -> np.ndarray:
 # --- object patches for the real detector ----------------------------------------------------
 
 # Regions (y1, y2, x1, x2, mirrored) of the real camera frame below that PicoYOLO, pasted
-# stretched over an object's box in a rendered view, detects as the object's class: chosen by
-# searching crops of the frame for each class and measuring recall on the lab tour's views
-# (docs/detector.md). Classes missing here found no patch and stay flat boxes.
+# stretched over an object's box in a rendered view, detects as the object's class, and for
+# most of them a tuning (per-channel gain in percent, then a 6x6 RGB grid of offsets added
+# after bilinear upsampling to the region's size). Found by searching crops of the frame for
+# each class, then a (1+6) evolution strategy on the tuning, scored by the network's class
+# score over object boxes of the lab tour's views (docs/detector.md). Classes missing here
+# stay flat boxes: no region or tuning made PicoYOLO see them.
 PATCH_REGIONS: dict[int, tuple[int, int, int, int, bool]] = {
     1: (100, 182, 100, 247, False),  # door
+    2: (56, 132, 29, 120, False),  # fridge
     4: (73, 235, 173, 201, True),  # table
     7: (88, 192, 165, 200, True),  # drawers
     8: (53, 238, 148, 192, False),  # sofa
     9: (88, 248, 67, 173, True),  # cabinet
     10: (34, 235, 24, 202, True),  # chair
+    11: (171, 218, 125, 150, False),  # extinguisher
 }
+# fmt: off
+PATCH_TUNING: dict[int, tuple[tuple[int, int, int], tuple[int, ...]]] = {
+    1: (  # door
+        (-56, -31, 11),
+        (
+            18, -33, -68, 9, 82, 50, -8, -55, 16, -83, 94, 23, -109, 100, 8, -91, 106, 82,
+            40, 17, -9, 31, -44, 43, 23, 33, -30, -17, 66, -45, 3, 34, 38, -31, 34, 4,
+            -13, 42, 41, 114, 98, 8, 10, -49, -14, -13, 2, -3, -58, -30, 49, -11, -13, -37,
+            -4, -15, 25, -85, 44, 21, 34, -25, -16, 0, -48, 89, -38, 85, 8, 25, -78, -14,
+            24, 28, -46, -102, 26, 2, 15, 30, 5, -27, -86, 51, 71, 38, 16, 65, -27, 37,
+            -1, 9, 87, -99, 14, -5, -29, -49, -57, 47, 9, -8, 25, 5, 44, 55, 53, 0,
+        ),
+    ),
+    2: (  # fridge
+        (179, -90, -207),
+        (
+            240, 126, 36, -43, 0, 112, -151, 178, 70, -190, 152, -13, 87, 142, -11, -20, -176, -44,
+            35, -25, -269, 47, -137, 23, 112, 142, -9, -71, -94, -230, 87, -50, -158, 92, 112, 272,
+            197, 11, -11, 37, -97, 145, 286, 125, 164, -78, -142, -112, -1, -64, 33, 108, -154, -85,
+            7, 10, 138, -67, -3, -44, -42, 88, 11, 41, -50, -50, 79, -82, 38, -110, -34, 228,
+            -135, -182, -97, -34, 54, 53, -35, -24, -100, 105, -21, 78, 54, 39, 93, -116, 51, -50,
+            23, -40, 145, 98, 14, -17, 67, 24, 41, -50, -78, 94, -282, -58, 14, 202, -111, -69,
+        ),
+    ),
+    4: (  # table
+        (21, 30, -100),
+        (
+            54, -77, 105, 33, -64, 34, 49, -18, 19, 36, 51, 113, 128, 25, 2, 48, -110, -91,
+            -5, 156, -18, -91, -50, 120, 111, -37, -136, -54, -50, -40, -21, -20, -41, -94, -172, 63,
+            6, -80, -18, 64, 181, 70, -84, 4, 71, -47, -54, -57, -12, -58, -28, 93, 60, -36,
+            20, 38, 28, 84, 47, -45, -66, 128, -48, 68, 4, 45, 18, 4, -78, -88, -31, -56,
+            98, -93, -42, -2, -51, -50, -64, -55, 16, -63, 6, -72, -8, 87, -171, 161, -99, 11,
+            87, 74, 77, -147, 101, 5, 3, 9, 1, -73, 57, 79, 15, 92, 34, -76, -57, 21,
+        ),
+    ),
+    7: (  # drawers
+        (10, 7, 5),
+        (
+            22, 9, 17, 7, -6, -2, 3, -1, -27, 19, -4, 12, 21, 10, 20, 13, 6, -2,
+            -5, 11, -8, -6, -18, 11, -1, -6, -4, -18, -15, 11, 18, -20, 13, -11, 6, -4,
+            -7, -6, -1, -15, -9, -2, -17, 23, -8, -14, -7, 5, -11, 2, -2, 10, -13, -13,
+            1, -1, 5, -1, -2, 14, 8, -16, 39, -21, -7, 10, 8, 14, -19, -24, -11, 8,
+            25, 21, -19, 11, -14, 22, -9, -10, 0, 10, 11, -2, 6, 2, -18, 21, -4, 1,
+            8, -25, -11, 2, -17, 28, 0, 4, 1, 21, -10, -16, -15, 18, 4, 16, 2, -18,
+        ),
+    ),
+    8: (  # sofa
+        (121, -35, -102),
+        (
+            -143, -10, 45, 42, -46, 84, -174, -44, -98, 168, -63, 2, 308, 67, 45, -58, 109, -176,
+            -22, 71, -86, 79, 14, -15, 98, -110, 47, 35, 262, -84, 56, 140, -200, 90, 120, 9,
+            -31, 87, -221, -133, -109, 16, -5, -139, -87, -67, 87, 85, -18, -218, 40, -46, 38, 99,
+            -72, -96, 139, -266, 117, 186, 38, -121, 44, -28, -258, 68, -19, 68, -135, 150, 229, 41,
+            91, -2, -230, 59, -52, 77, -10, 170, -137, -10, -204, -40, 164, 87, 37, 76, 59, 102,
+            179, 175, -2, 17, -45, 37, 177, -83, 11, 53, -25, -58, 160, -121, 92, 37, -132, 16,
+        ),
+    ),
+    9: (  # cabinet
+        (11, 17, 115),
+        (
+            21, 67, -96, 134, 61, -50, -29, 7, 82, -69, -56, 1, -107, 96, 19, 9, 71, -16,
+            104, 32, -2, -34, -70, -21, -25, -106, 63, -51, -65, 64, -25, 28, 3, 64, 13, 28,
+            2, -76, -70, -5, 11, 33, 13, -14, 78, 86, -81, -47, -127, -44, -13, 35, 72, -51,
+            -43, 13, 17, 85, -49, -65, 70, 31, 67, -28, -76, -100, 97, 28, -32, 18, -14, 37,
+            -66, -32, -69, 105, 35, 43, 168, -21, 77, -12, 25, -26, 10, 55, -42, 141, -101, 20,
+            15, 38, 4, 76, 38, -11, 104, -75, 53, 17, -47, -8, 86, 70, -22, -10, -43, 42,
+        ),
+    ),
+    11: (  # extinguisher
+        (59, -7, -10),
+        (
+            71, 23, -117, -13, -9, -30, 3, -27, -107, 12, 9, -16, -13, -36, 65, 20, 26, 72,
+            -46, -4, 18, -6, -48, -121, -62, 61, -41, 30, 21, 27, -190, -54, 65, 104, 83, 96,
+            23, 8, 8, -86, -54, -52, -24, -29, 126, 34, 24, 57, -6, 32, -143, -50, 17, -26,
+            -94, -180, -66, -48, 34, -35, 98, -68, -54, -31, 80, -9, 26, -73, -63, 91, -10, 73,
+            -7, -61, 20, -69, 76, 58, -33, -23, 1, -73, 30, 37, 33, 5, -58, 103, 43, 90,
+            -30, -22, 39, 62, 55, -87, -65, -68, 14, 55, 15, 32, 13, 67, 7, 6, 1, 114,
+        ),
+    ),
+}
+# fmt: on
 
 
 @cache
@@ -348,8 +435,16 @@ def object_patch(class_id: int) -> np.ndarray | None:
     if region is None:
         return None
     y1, y2, x1, x2, mirrored = region
-    patch = _sample_frame_bgr()[y1:y2, x1:x2]
-    patch = np.ascontiguousarray(patch[:, ::-1] if mirrored else patch)
+    rgb = _sample_frame_bgr()[y1:y2, x1:x2, ::-1].astype(np.float32)
+    if mirrored:
+        rgb = rgb[:, ::-1]
+    tuning = PATCH_TUNING.get(class_id)
+    if tuning is not None:
+        gain, offsets = tuning
+        grid = np.array(offsets, dtype=np.float32).reshape(_TUNING_GRID, _TUNING_GRID, 3)
+        up = cv2.resize(grid, (x2 - x1, y2 - y1), interpolation=cv2.INTER_LINEAR)
+        rgb = rgb * (1.0 + np.array(gain, dtype=np.float32) / 100.0) + up
+    patch = np.ascontiguousarray(np.clip(rgb, 0, 255).astype(np.uint8)[..., ::-1])
     patch.setflags(write=False)
     return patch
 
