@@ -29,6 +29,9 @@ Item = Decoded | DecodeFailure
 MAX_CONSOLE_LINE = 1024
 
 
+EARLY_REPLIES_KEPT = 4  # per block: replies still waiting for their request
+
+
 class SessionDecoder:
     def __init__(self, clock: ClockModel | None = None) -> None:
         self.clock = clock or ClockModel()
@@ -37,6 +40,11 @@ class SessionDecoder:
         # block id -> requests not yet answered, oldest first: cflib sends a block's CREATE and
         # its APPENDs back to back, before the first reply arrives
         self._pending: dict[int, deque[tuple[int, list[log.LogBlockEntry]]]] = {}
+        # block id -> (command, result) of CREATE/APPEND replies captured before their request:
+        # cflib reports a sent packet only after the link sent it, so on a fast link (the
+        # mock on loopback) the reply can be stamped first; it is applied when the request
+        # shows up
+        self._early: dict[int, deque[tuple[int, int]]] = {}
         self.layouts: dict[int, log.BlockLayout] = {}
         self._unwrap = log.Timestamp24Unwrapper()
         self.protocol_version: int | None = None
@@ -107,6 +115,7 @@ class SessionDecoder:
         if cmd == log.LogCmd.RESET:
             self.layouts.clear()
             self._pending.clear()
+            self._early.clear()
             return
         bid = reply.block_id
         if cmd in (log.LogCmd.CREATE_BLOCK_V2, log.LogCmd.APPEND_BLOCK_V2):
@@ -117,27 +126,35 @@ class SessionDecoder:
                 if req_cmd == cmd:
                     entries = req_entries
                     break
-            ok = reply.result == log.LogResult.OK or (
-                cmd == log.LogCmd.CREATE_BLOCK_V2 and reply.result == log.LogResult.EEXIST
-            )
-            if entries is None or not ok:
-                if cmd == log.LogCmd.CREATE_BLOCK_V2 and not ok:
-                    self.layouts.pop(bid, None)
+            if entries is None:  # the request may still come (captured late)
+                early = self._early.setdefault(bid, deque(maxlen=EARLY_REPLIES_KEPT))
+                early.append((cmd, reply.result))
                 return
-            old = (
-                self.layouts[bid].variables
-                if cmd == log.LogCmd.APPEND_BLOCK_V2 and bid in self.layouts
-                else ()
-            )
-            new = tuple(
-                (self._toc.get(e.var_id, (f"var{e.var_id}", e.fetch_type))[0], e.fetch_type)
-                for e in entries
-            )
-            try:
-                self.layouts[bid] = log.BlockLayout(old + new)
-            except ValueError:
-                self.layouts.pop(bid, None)
+            self._apply(cmd, bid, reply.result, entries)
         elif cmd == log.LogCmd.DELETE_BLOCK and reply.result == log.LogResult.OK:
+            self.layouts.pop(bid, None)
+
+    def _apply(self, cmd: int, bid: int, result: int, entries: list[log.LogBlockEntry]) -> None:
+        """A CREATE or APPEND request and its reply, matched: the block's layout follows."""
+        ok = result == log.LogResult.OK or (
+            cmd == log.LogCmd.CREATE_BLOCK_V2 and result == log.LogResult.EEXIST
+        )
+        if not ok:
+            if cmd == log.LogCmd.CREATE_BLOCK_V2:
+                self.layouts.pop(bid, None)
+            return
+        old = (
+            self.layouts[bid].variables
+            if cmd == log.LogCmd.APPEND_BLOCK_V2 and bid in self.layouts
+            else ()
+        )
+        new = tuple(
+            (self._toc.get(e.var_id, (f"var{e.var_id}", e.fetch_type))[0], e.fetch_type)
+            for e in entries
+        )
+        try:
+            self.layouts[bid] = log.BlockLayout(old + new)
+        except ValueError:
             self.layouts.pop(bid, None)
 
     def _crtp_tx(self, pkt: RawPacket) -> Iterator[Item]:
@@ -152,6 +169,14 @@ class SessionDecoder:
         except DecodeError:
             return
         if isinstance(req, log.LogCreateBlock | log.LogAppendBlock):
+            early = self._early.get(req.block_id)
+            if early:
+                for i, (cmd, result) in enumerate(early):
+                    if cmd == req.COMMAND:  # its reply came first
+                        del early[i]
+                        self._apply(cmd, req.block_id, result, list(req.entries))
+                        yield from ()
+                        return
             queue = self._pending.setdefault(req.block_id, deque())
             if isinstance(req, log.LogCreateBlock):
                 queue.clear()  # a new create starts the block over

@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -64,9 +65,19 @@ class RadioLink:
         log_blocks: Sequence[LogBlockSpec] = DEFAULT_LOG_BLOCKS,
         connect_timeout: float = 10.0,
         reconnect: bool = True,
+        silence_timeout: float | None = 2.0,
     ) -> None:
+        """``silence_timeout``: a connected link that receives nothing for this long is
+        treated as lost and reconnected (cflib's udp:// driver never reports a loss, and the
+        firmware drops its log blocks after 1 s without radio traffic, so they must be
+        created again). The log blocks alone arrive every 50 ms; None turns it off."""
+        if silence_timeout is not None and silence_timeout <= 0:
+            raise ValueError("silence_timeout must be positive or None")
         self.uri = uri
         self.log_blocks = tuple(log_blocks)
+        self.silence_timeout = silence_timeout
+        self._last_rx = time.monotonic()
+        self._last_connect_s: float | None = None
         self.connect_timeout = connect_timeout
         self.reconnect = reconnect
         self.stats = LinkStats("crtp")
@@ -113,6 +124,7 @@ class RadioLink:
 
     # internals --------------------------------------------------------------------------
     def _on_rx(self, pk: CRTPPacket) -> None:
+        self._last_rx = time.monotonic()
         self._push.rx(bytes([pk.header]) + bytes(pk.data))
 
     def _on_tx(self, pk: CRTPPacket) -> None:
@@ -159,21 +171,28 @@ class RadioLink:
         log.info("radio %s: connecting", self.uri)
         cf.open_link(self.uri)
         try:
-            if not self._wait_any(connected, finished, self.connect_timeout):
-                self.stats.last_error = f"no connection within {self.connect_timeout:.0f} s"
+            timeout = self._attempt_timeout()
+            t_open = time.monotonic()
+            if not self._wait_any(connected, finished, timeout):
+                self.stats.last_error = f"no connection within {timeout:.1f} s"
                 return "timeout"
             if finished.is_set():
                 self.stats.last_error = reason[-1] if reason else "failed"
                 log.warning("radio %s: %s", self.uri, self.stats.last_error)
                 return "failed"
+            self._last_connect_s = time.monotonic() - t_open
             self.stats.connected = True
             self.stats.connects += 1
             self.protocol_version = cf.platform.get_protocol_version()
             self._create_log_blocks(cf)
             self.connected_event.set()
             log.info("radio %s: connected (protocol %s)", self.uri, self.protocol_version)
+            self._last_rx = time.monotonic()
             while not self._stop.is_set() and not finished.wait(0.1):
-                pass
+                quiet = time.monotonic() - self._last_rx
+                if self.silence_timeout is not None and quiet > self.silence_timeout:
+                    reason.append(f"nothing received for {quiet:.1f} s")
+                    finished.set()
             if finished.is_set():
                 self.stats.last_error = reason[-1] if reason else "lost"
                 log.warning("radio %s: %s; reconnecting", self.uri, self.stats.last_error)
@@ -189,6 +208,14 @@ class RadioLink:
                 cf.close_link()
             except Exception as exc:  # noqa: BLE001 - cflib raises bare Exceptions on close
                 log.debug("radio %s: close_link: %s", self.uri, exc)
+
+    def _attempt_timeout(self) -> float:
+        """The first connect gets ``connect_timeout``; a reconnect gets three times what the
+        last successful connect took (at least 3 s), so an attempt made while the drone is
+        still out of reach fails soon and the next one can catch it coming back."""
+        if self._last_connect_s is None:
+            return self.connect_timeout
+        return min(self.connect_timeout, max(3.0, 3.0 * self._last_connect_s))
 
     def _wait_any(self, a: threading.Event, b: threading.Event, timeout: float) -> bool:
         steps = max(1, int(timeout / 0.05))

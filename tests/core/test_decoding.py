@@ -192,3 +192,26 @@ def test_create_and_append_sent_back_to_back_give_the_whole_layout():
     assert len(out) == 1 and isinstance(out[0].payload, LogData)
     assert out[0].payload.as_dict()["ToF_f_Data.ToF_11"] == 11
     assert len(dec.layouts[4].names) == 12
+
+
+def test_a_reply_captured_before_its_request_still_gives_the_layout():
+    # cflib reports a sent packet after the link sent it: on loopback the reply can be
+    # stamped first (CREATE's reply before CREATE, APPEND's before APPEND)
+    toc = [rx(i, toc_item(i, 2, "ToF_f_Data", f"ToF_{i}")) for i in range(12)]
+    create = bytes([6, 4]) + b"".join(struct.pack("<BH", 2, i) for i in range(9))
+    append = bytes([7, 4]) + b"".join(struct.pack("<BH", 2, i) for i in range(9, 12))
+    data = bytes([4]) + (99).to_bytes(3, "little") + struct.pack("<12H", *range(12))
+    stream = toc + [
+        rx(20, crtp(5, 1, bytes([6, 4, 0]))),
+        tx(20.1, crtp(5, 1, create)),
+        rx(21, crtp(5, 1, bytes([7, 4, 0]))),
+        tx(21.1, crtp(5, 1, append)),
+        rx(30, crtp(5, 2, data)),
+    ]
+    dec = SessionDecoder()
+    out = [m for p in stream for m in dec.decode(p)]
+    assert len(out) == 1 and out[0].payload.as_dict()["ToF_f_Data.ToF_11"] == 11
+    # an early refusal is applied too: block 5's CREATE came back ENOMEM first
+    dec.decode(rx(40, crtp(5, 1, bytes([6, 5, 12]))))
+    dec.decode(tx(40.1, crtp(5, 1, bytes([6, 5]) + struct.pack("<BH", 2, 0))))
+    assert 5 not in dec.layouts and 4 in dec.layouts

@@ -270,6 +270,13 @@ def test_radio_drop_of_5s_is_survived_and_the_gap9_frames_resume(rig):
     assert during["ImageBuffer"] > 0, during  # the WiFi link is not affected
     time.sleep(max(0.0, t0 + 5.0 - time.monotonic()))
     assert rig.crtp_faults.counters.dropped_while_down > 50
+    # the link notices the silence and reconnects once the drone is back in reach
+    radio = rig.session.radio
+    deadline = time.monotonic() + 12.0
+    while radio.stats.connects < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert radio.stats.connects >= 2, radio.stats
+    assert radio.stats.disconnects >= 1, radio.stats  # it noticed the silence
     # the app channel's GAP9 frames come back with the link, at their rate
     counts = rig.rates_after_recovery()
     assert counts["TofMeasurementFrame"] >= 0.5 * TOF_HZ * MEASURE_S, counts
@@ -277,17 +284,10 @@ def test_radio_drop_of_5s_is_survived_and_the_gap9_frames_resume(rig):
     assert rig.session.loop.status()["backlog"] < 100
 
 
-@pytest.mark.xfail(
-    reason="cflib's udp:// driver never reports a lost link, so RadioLink does not notice "
-    "the drop and never re-creates the log blocks the firmware dropped (requested: a "
-    "silence watchdog in RadioLink)",
-    strict=False,
-)
 def test_after_the_radio_drop_the_radio_link_recreates_its_log_blocks(rig):
     """Runs after the drop above: the firmware's blocks are gone; the link must notice."""
     radio = rig.session.radio
     drone = rig.drone
-    # a reconnect attempt made during the drop can only fail by its connect timeout (10 s)
     deadline = time.monotonic() + 12.0
     while not drone.crtp.log_blocks and time.monotonic() < deadline:
         time.sleep(0.1)
