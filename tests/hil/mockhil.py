@@ -1,11 +1,11 @@
 """Helpers for the HIL tests: a short mock recording, and a mock whose GAP9 boots into HIL.
 
-:func:`boot_gap9_into_hil` stands in for a mock option the HIL run needs and the mock does
-not have yet (requested; docs/hil.md): the deck starts (MCL initialised from its seed) with
-the first injected frame, atomically with applying it, and until then no RESULTS of it
-reaches the ground, as a deck booted for the run would behave. It also logs every RESULTS
-frame the mock forwards after that boot (the truth the tests compare the report with) and
-can alter one injected frame on its way to the GAP9 (a perturbation from a known frame on).
+:func:`hil_mock` is a mock with ``gap9_boot="hil"``: its deck starts (MCL initialised from
+its seed) with the first injected frame of a run, atomically with applying it, and no
+RESULTS of an earlier deck reaches the ground. :func:`boot_gap9_into_hil` watches that deck:
+it logs every RESULTS frame the mock forwards after the boot (the truth the tests compare the
+report with) and can alter one injected frame on its way to the GAP9 (a perturbation from a
+known frame on).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 from groundstation.mock.drone import MockDrone, results_frame
 from groundstation.mock.sim import events as ev
 from groundstation.mock.sim.camera import CameraConfig
-from groundstation.mock.sim.gap9 import Gap9, Gap9Config
+from groundstation.mock.sim.gap9 import Gap9Config
 from groundstation.session import Session, SessionConfig
 from protocol.spi import ResultsFrame, SpiCommand
 
@@ -76,11 +76,8 @@ def boot_gap9_into_hil(drone: MockDrone, *, tamper_tof: int | None = None) -> Hi
     def inject_booting(frame: bytes) -> bool:
         # The CRTP server calls this under drone.lock, as it calls the original.
         if not last or sim.t - last[0] > sim.config.hil_timeout_s:
-            restart = getattr(sim, "restart_gap9", None)
-            if restart is not None:
-                restart()
-            else:
-                sim.gap9 = Gap9(sim.map, sim.config.gap9)
+            # the mock (gap9_boot="hil") has just restarted its deck for this frame; only
+            # watch the new one
             deck.t_boot = sim.t
             on_camera = sim.gap9.on_camera
 
@@ -125,5 +122,7 @@ def boot_gap9_into_hil(drone: MockDrone, *, tamper_tof: int | None = None) -> Hi
 
 
 def hil_mock(gap9: Gap9Config, *, tamper_tof: int | None = None) -> tuple[MockDrone, HilDeck]:
-    drone = MockDrone(udp_port=0, cpx_port=None, seed=7, sim_options=sim_options(gap9))
+    drone = MockDrone(
+        udp_port=0, cpx_port=None, seed=7, sim_options=sim_options(gap9), gap9_boot="hil"
+    )
     return drone, boot_gap9_into_hil(drone, tamper_tof=tamper_tof)

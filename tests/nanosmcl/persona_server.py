@@ -1,8 +1,8 @@
 """A stand-in "unmodified Nano-SMCL Crazyflie" for tests and the benchmark: the mock's CRTP
 server, serving the persona's log TOC, with a thread running the app's ToF cycle.
 
-Until ``MockDrone`` takes the persona itself (``mock --firmware nano-smcl``), this is how the
-log plan meets real cflib. Only the drone is fake: cflib, the RadioLink and the core loop are
+The full mock (``MockDrone(firmware="nano-smcl")``) flies and sees a map; this bare server
+is for the row-assembly tests and the benchmark, where traceable values matter more. Only the drone is fake: cflib, the RadioLink and the core loop are
 the real ones. The ToF "measurements" are random (each sensor segment unique, so a row can
 be traced back to the cycle each of its parts came from).
 """
