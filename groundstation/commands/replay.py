@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="re-emit the packets from the mock drone over UDP/TCP (real links)",
     )
     add_model_options(p, default_on=False)
+    from groundstation.detector_stage import add_detector_arguments
+
+    add_detector_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -66,17 +69,23 @@ def run(args: argparse.Namespace) -> int:
     if args.end is not None:
         span = min(span, args.end)
     span -= args.start or 0.0
+    from groundstation.detector_stage import detector_stages
+    from groundstation.mock.replay_drone import ReplayDigest
+
     digest = DigestSink()
+    content = ReplayDigest()  # what --through-mock prints too: comparable across the two
     result: ReplayResult | None = None
     with StopSignal() as stop:
         while True:
+            det = detector_stages(args, synchronous=True)  # replay: inline, nothing dropped
             cfg = SessionConfig(
                 output=args.output,
-                model=model_config(args),
+                model=det.model_config(model_config(args)),
                 map_path=args.map,
                 anchor=anchor_from_metadata(meta),
             )
-            session = Session(cfg, sinks=[digest])
+            session = Session(cfg, sinks=[digest, content, *det.sinks], processors=det.processors)
+            det.attach(session.loop, session.model)
             result = replay_packets(
                 session,
                 args.file,
@@ -98,8 +107,11 @@ def run(args: argparse.Namespace) -> int:
     print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(digest.counts.items())))
     if session.model is not None:
         print("model: " + ", ".join(f"{k} {v}" for k, v in session.model.summary().items()))
+    if det.summary():
+        print("ground detector: " + ", ".join(f"{k} {v}" for k, v in det.summary().items()))
     if args.digest:
         print(f"digest {digest.hexdigest}")
+        print(f"content digest {content.hexdigest}")
     return 0
 
 
