@@ -211,7 +211,8 @@ def _stats(values_ms: list[float]) -> str:
     return f"p50 {p50:6.2f}  p90 {p90:6.2f}  p99 {p99:6.2f}  max {mx:6.2f} ms"
 
 
-def bench_latency(label: str, mock_cm, seconds: float) -> None:
+def bench_latency(label: str, mock_cm, seconds: float) -> dict[str, object]:
+    """Prints the latency figures; returns the counts and the samples (ms) behind them."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     probe = FrameProbe()
     received: dict[int, int] = {}  # tick -> subscriber callback time
@@ -286,6 +287,8 @@ def bench_latency(label: str, mock_cm, seconds: float) -> None:
         f"poses received {counts['poses']}: {counts['repeats']} repeats, {counts['fuse']} "
         f"from RESULTS fuses; CPU: this process {100 * cpu:.0f}%{mock_cpu})"
     )
+    return {"frames": len(frames), "with_pose": with_pose, "matched": len(total),
+            "errors": errors, "drops": drops, "total_ms": total}  # fmt: skip
 
 
 # 2. idle overhead ----------------------------------------------------------------------------

@@ -83,3 +83,14 @@ def test_mock_subprocess_says_where_it_listens_and_stops() -> None:
         pid = mock.pid
     # terminated and reaped: no such process any more
     assert bench_bridge.process_cpu_s(pid) is None
+
+
+def test_latency_bench_matches_every_pose_it_published(capsys: pytest.CaptureFixture[str]) -> None:
+    # A short window against the in-process mock: the wiring works end to end (radio, core
+    # loop, model, publisher, a second zenoh session), whatever the times are.
+    result = bench_bridge.bench_latency("in this process", bench_bridge.mock_in_process, 2.0)
+    assert result["frames"] >= 20  # 15 Hz ToF frames arrived and were decoded
+    assert result["errors"] == 0 and result["drops"] == 0
+    # Every frame whose pose reached the sinks has that pose at the subscriber, by its tick.
+    assert result["matched"] == result["with_pose"]
+    assert "ToF frame -> model pose" in capsys.readouterr().out
