@@ -61,7 +61,10 @@ def run_one(name: str, *, isolated: bool = True) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m bench.run",
+        description="Run the benchmarks (bench/bench_*.py) and print their figures.",
+    )
     p.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     p.add_argument("--long", action="store_true", help="the long settings (docs figures)")
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
