@@ -17,6 +17,9 @@ import numpy as np
 from groundstation.messages import Decoded
 from groundstation.packets import RawPacket
 
+# exactly these types (not subclasses: an IntEnum's repr is not its value's)
+_PLAIN = frozenset({int, float, bool, str, type(None)})
+
 
 def _feed(h: hashlib._Hash, obj: object) -> None:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
@@ -32,6 +35,9 @@ def _feed(h: hashlib._Hash, obj: object) -> None:
         h.update(np.ascontiguousarray(obj).tobytes())
     elif isinstance(obj, tuple | list):
         h.update(b"(%d" % len(obj))
+        if all(type(x) in _PLAIN for x in obj):  # 88 ranges, 6 floats: one update, not 88
+            h.update(repr(tuple(obj)).encode())
+            return
         for x in obj:
             _feed(h, x)
     elif isinstance(obj, dict):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from groundstation.commands._common import StopSignal, add_model_options, model_config
@@ -72,8 +73,10 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.detector_stage import detector_stages
     from groundstation.mock.replay_drone import ReplayDigest
 
-    digest = DigestSink()
-    content = ReplayDigest()  # what --through-mock prints too: comparable across the two
+    # hashing every field costs a good part of a replay: only when asked for
+    digest = DigestSink() if args.digest else None
+    content = ReplayDigest() if args.digest else None  # what --through-mock prints too
+    counts: Counter[str] = Counter()
     result: ReplayResult | None = None
     with StopSignal() as stop:
         while True:
@@ -84,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
                 map_path=args.map,
                 anchor=anchor_from_metadata(meta),
             )
-            session = Session(cfg, sinks=[digest, content, *det.sinks], processors=det.processors)
+            digests = [d for d in (digest, content) if d is not None]
+            session = Session(cfg, sinks=[*digests, *det.sinks], processors=det.processors)
             det.attach(session.loop, session.model)
             result = replay_packets(
                 session,
@@ -96,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
                 stop=stop,
             )
             session.loop.stop()
+            counts.update({k: v for k, v in session.loop.messages.items() if k != "Status"})
             if not args.loop or stop.event.is_set():
                 break
     assert result is not None
@@ -104,12 +109,12 @@ def run(args: argparse.Namespace) -> int:
         f"{result.wall_s:.2f} s = {result.speed:.1f}x real time",
         file=sys.stderr,
     )
-    print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(digest.counts.items())))
+    print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     if session.model is not None:
         print("model: " + ", ".join(f"{k} {v}" for k, v in session.model.summary().items()))
     if det.summary():
         print("ground detector: " + ", ".join(f"{k} {v}" for k, v in det.summary().items()))
-    if args.digest:
+    if digest is not None and content is not None:
         print(f"digest {digest.hexdigest}")
         print(f"content digest {content.hexdigest}")
     return 0
