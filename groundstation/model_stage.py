@@ -17,8 +17,10 @@ Fusion order (the contract shared with the mock's "GAP9", ``groundstation/mock/s
 3. the pose in that RESULTS frame is then compared with the model's prediction: equal bit
    patterns mean the model reproduced the drone (:class:`~groundstation.messages.HilDivergence`).
 
-With ``detector="ground"`` the fuse inputs come from the ground detector instead (camera
-images), see ``onboard_model.detector``; RESULTS boxes are then only compared, not fused.
+With ``ModelConfig.fuse_results=False`` (``--detector ground``) the fuse inputs come from
+:mod:`groundstation.detector_stage` (PicoYOLO on the camera images, through
+:meth:`ModelStage.fuse_detections`); RESULTS poses are then only compared, their boxes not
+fused.
 """
 
 from __future__ import annotations

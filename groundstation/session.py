@@ -89,6 +89,7 @@ class Session:
             self.links["cpx"] = WifiLink(host, port, self.loop.push)
         if config.serial:
             self.links["serial"] = SerialLink(config.serial, self.loop.push)
+        self.detector = None  # a DetectorStages, when the ground detector runs
         self.tracker = StatusTracker(self)
         self._stop = threading.Event()
         self._status_thread: threading.Thread | None = None
@@ -184,6 +185,10 @@ class StatusTracker:
             status["file_bytes"] = s.recorder.bytes_written
         if s.model is not None:
             status["model"] = s.model.summary()
+        detector = getattr(s, "detector", None)  # run/replay attach their DetectorStages
+        summary = detector.summary() if detector is not None else None
+        if summary:
+            status["detector"] = summary
         return status
 
     @staticmethod

@@ -80,6 +80,13 @@ def register(subparsers: Any) -> None:
         "--jpeg-quality", type=int, default=80, metavar="Q", help="JPEG quality 1..95 (default 80)"
     )
     image.add_argument(
+        "--object-style",
+        choices=("patches", "boxes"),
+        default="patches",
+        help="how objects are drawn: textures the ground detector (PicoYOLO) recognises "
+        "(default, for run --detector ground) or flat class-coloured boxes",
+    )
+    image.add_argument(
         "--no-render",
         action="store_true",
         help="detections and RESULTS only, no pixels (saves CPU; no IMAGE buffers)",
@@ -196,6 +203,7 @@ def config_from_args(args: argparse.Namespace, plan: FaultPlan | None = None):
         image_format=args.image_format,
         jpeg_quality=args.jpeg_quality,
         render=not args.no_render,
+        object_style=args.object_style,
     )
     gap9 = Gap9Config(
         mcl=not args.gap9_no_mcl,

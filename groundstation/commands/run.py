@@ -132,7 +132,7 @@ def build(args: argparse.Namespace):
         bridge.close(land=False)
         raise
     det.attach(session.loop, session.model)
-    session.detector = det  # type: ignore[attr-defined]  # for the status line and summary
+    session.detector = det  # the status channel, the status line and the summary show it
     holder["session"] = session
     return session, bridge
 
@@ -172,6 +172,9 @@ def run(args: argparse.Namespace) -> int:
             landed = bridge.close()
     finally:
         bridge.close(land=False)  # a no-op after the landing above
+        stage = getattr(session.detector, "stage", None)
+        if stage is not None:
+            stage.wait_idle(1.0)  # the frame in flight still reaches the model and the file
         final = session.stop()
     if landed is not None:
         print("landed before closing the link" if landed.accepted else f"land: {landed.reason}")

@@ -38,7 +38,8 @@ def _parse_error(*argv: str, capsys) -> str:
 
 def test_defaults_are_the_simulators_defaults():
     config = _config()
-    assert config.sim_options["camera"] == CameraConfig()
+    # one deliberate difference: the CLI draws objects so the ground detector sees them
+    assert config.sim_options["camera"] == CameraConfig(object_style="patches")
     assert config.sim_options["gap9"] == Gap9Config()
     assert config.gap9_boot == "power" and config.truth_out is None
 
