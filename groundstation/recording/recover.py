@@ -174,8 +174,9 @@ def scan(path: str | os.PathLike, out: io.BufferedWriter | None = None) -> ScanR
                     result.tail_kind = "partial record header"
                 break
             opcode, length = _RECORD_HEADER.unpack(head)
-            # A length beyond the end of the file (cut, or damaged) is never read whole.
-            body = f.read(min(length, result.source_size - f.tell()))
+            # A length beyond the end of the file (cut, or damaged) is never read whole. The
+            # file may still be growing (a live recording): the scan stops at the size it had.
+            body = f.read(min(length, max(0, result.source_size - f.tell())))
             if len(body) < length:
                 result.tail_kind = (
                     f"incomplete {_opcode_name(opcode)} record, {len(body)} of {length} bytes"

@@ -157,6 +157,8 @@ def test_streamed_velocity_that_stops_levels_out_after_half_a_second(drone):
     try:
         cf = scf.cf
         state = StateLog(cf)
+        # both blocks started and merging (slow on a loaded machine) before the timed part
+        assert wait_for(lambda: len(state.samples) > 5, timeout=10.0), state.raw[-5:]
         dx, dy = _safe_direction(drone, 0.8)
         cf.high_level_commander.takeoff(0.4, 1.0)
         time.sleep(1.5)
