@@ -56,7 +56,8 @@ def _send(client, replies: Collector, command: str, body: object | None = None,
     n = len(replies.on("cf/cf/cmd/reply"))
     payload = raw if raw is not None else (b"" if body is None else json.dumps(body).encode())
     client.put(f"cf/cf/cmd/{command}", payload)
-    assert replies.wait("cf/cf/cmd/reply", n + 1, timeout=3.0), f"no reply to {command}"
+    # generous: on a loaded machine a zenoh round trip can take a second
+    assert replies.wait("cf/cf/cmd/reply", n + 1, timeout=10.0), f"no reply to {command}"
     return replies.json("cf/cf/cmd/reply")[n]
 
 
@@ -105,9 +106,9 @@ def test_velocity_heartbeat_then_silence_lands_and_emergency(rig):
     assert _send(client, replies, "takeoff", {"height": 0.5, "duration": 0.2})["accepted"]
     state.pose = (0.0, 0.0, 0.5, 0.0)
     assert wait_for(lambda: steering.mode == Mode.HOLDING, 2.0)
-    for _ in range(4):  # re-sent every 0.25 s: keeps streaming
+    for _ in range(10):  # re-sent every 0.1 s (well inside the 1 s silence): keeps streaming
         assert _send(client, replies, "velocity", {"vx": 0.1, "yaw_rate": 0.2})["accepted"]
-        time.sleep(0.25)
+        time.sleep(0.1)
     assert steering.mode == Mode.VELOCITY
     assert len(link.of(VelocityWorldSetpoint)) >= 10
     # the remote operator goes silent: it counts as lost, the drone lands
