@@ -25,6 +25,16 @@ def add_link_options(p: argparse.ArgumentParser, *, uri_required: bool = False) 
     p.add_argument("--serial", metavar="URL", help="a console on a pyserial URL")
 
 
+def add_firmware_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--firmware",
+        choices=("bridge", "nano-smcl"),
+        default="bridge",
+        help="what the drone runs: our bridge app (default) or the published "
+        "Nano-SMCL firmware (log-block capture, console poses)",
+    )
+
+
 def add_model_options(p: argparse.ArgumentParser, *, default_on: bool) -> None:
     p.add_argument("--map", type=Path, help="semantic map .npz (default: the lab map)")
     p.add_argument("--particles", type=int, default=4096, help="particle count (default 4096)")

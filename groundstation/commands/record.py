@@ -6,7 +6,12 @@ import argparse
 import json
 from pathlib import Path
 
-from groundstation.commands._common import StatusPrinter, StopSignal, add_link_options
+from groundstation.commands._common import (
+    StatusPrinter,
+    StopSignal,
+    add_firmware_option,
+    add_link_options,
+)
 from groundstation.session import Session, SessionConfig, StatusTracker
 
 
@@ -20,13 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_link_options(p)
     p.add_argument("-o", "--output", type=Path, required=True, help="the .mcap file to write")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.add_argument(
-        "--firmware",
-        choices=("bridge", "nano-smcl"),
-        default="bridge",
-        help="what the drone runs: our bridge app (default) or the published "
-        "Nano-SMCL firmware (log-block capture)",
-    )
+    add_firmware_option(p)
     p.set_defaults(func=run)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from groundstation.commands._common import (
     StatusPrinter,
     StopSignal,
+    add_firmware_option,
     add_link_options,
     add_model_options,
     model_config,
@@ -39,13 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_link_options(p)
     p.add_argument("-o", "--output", type=Path, help="record the session to this .mcap file")
     p.add_argument("--duration", type=float, help="stop (landing first) after this many seconds")
-    p.add_argument(
-        "--firmware",
-        choices=("bridge", "nano-smcl"),
-        default="bridge",
-        help="what the drone runs: our bridge app (default) or the published "
-        "Nano-SMCL firmware (log-block capture, console poses)",
-    )
+    add_firmware_option(p)
     add_model_options(p, default_on=True)
     add_zenoh_arguments(p)
     g = p.add_argument_group("steering")
