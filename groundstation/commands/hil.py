@@ -11,8 +11,10 @@ connection, link lost while injecting, no RESULTS to compare).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from groundstation.commands._common import StatusPrinter, StopSignal
@@ -91,6 +93,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--profile",
         choices=("intended", "deployed"),
         help="live driver profile (docs/onboard-model.md; default intended)",
+    )
+    p.add_argument(
+        "--no-profile-check",
+        dest="profile_check",
+        action="store_false",
+        help="do not also compare with the other live-driver profile afterwards (default: "
+        "the report names the profile whose predictions match the drone's)",
     )
     p.set_defaults(func=run)
 
@@ -178,6 +187,40 @@ def print_summary(s: HilSummary, out=None) -> None:
     print(f"max divergence {s.max_divergence_m:.6f} m, {s.max_divergence_rad:.6f} rad", file=out)
 
 
+def print_profile_check(summary: HilSummary, config: HilConfig, args: argparse.Namespace) -> None:
+    """DESIGN 6: the report names the live-driver profile whose predictions match the
+    drone's. The session just recorded is compared again with the other profile."""
+    other = "deployed" if config.model.profile == "intended" else "intended"
+    semantic_map = None if args.map is None else SemanticMap.from_npz(args.map)
+    try:
+        alt, _ = recheck(
+            config.output,
+            dataclasses.replace(config.model, profile=other),
+            semantic_map,
+            window_s=config.window_s,
+            settle_s=config.settle_s,
+            drain_s=config.drain_s,
+        )
+    except HilError as exc:
+        print(f"profile check: {exc}", file=sys.stderr)
+        return
+    counts = {
+        config.model.profile: (summary.equal, summary.compared),
+        other: (alt.equal, alt.compared),
+    }
+    print("profiles: " + ", ".join(f"{k} {e}/{n} equal" for k, (e, n) in counts.items()))
+    matching = [k for k, (e, n) in counts.items() if n and e == n]
+    if matching == [config.model.profile]:
+        print(f"the drone's predictions match the {config.model.profile} profile")
+    elif matching == [other]:
+        print(f"the drone's predictions match the {other} profile: run with --profile {other}")
+    elif not matching:
+        print("the drone's predictions match neither profile (other seed, particle count, "
+              "map or firmware?)")  # fmt: skip
+    else:
+        print("both profiles give the drone's predictions on these frames")
+
+
 def _model(args: argparse.Namespace, base: ModelConfig) -> ModelConfig:
     return ModelConfig(
         particle_num=base.particle_num if args.particles is None else args.particles,
@@ -250,15 +293,25 @@ def run(args: argparse.Namespace) -> int:
             holder.append(c)
         printer.update()
 
-    with StopSignal() as stop:
-        try:
-            summary, _ = run_hil(config, frames, stop=stop.event, progress=progress)
-        except HilError as exc:
-            printer.done()
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_ERROR
-    printer.done()
-    print_summary(summary)
+    scratch: tempfile.TemporaryDirectory | None = None
+    if args.profile_check and config.output is None:  # the other profile is checked from it
+        scratch = tempfile.TemporaryDirectory(prefix="hil-")
+        config = dataclasses.replace(config, output=Path(scratch.name) / "hil.mcap")
+    try:
+        with StopSignal() as stop:
+            try:
+                summary, _ = run_hil(config, frames, stop=stop.event, progress=progress)
+            except HilError as exc:
+                printer.done()
+                print(f"error: {exc}", file=sys.stderr)
+                return EXIT_ERROR
+        printer.done()
+        print_summary(summary)
+        if args.profile_check and summary.compared and not stop.event.is_set():
+            print_profile_check(summary, config, args)
+    finally:
+        if scratch is not None:
+            scratch.cleanup()
     if args.json:
         print(json.dumps(summary.as_dict()))
     if args.output is not None:

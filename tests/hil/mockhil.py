@@ -29,7 +29,8 @@ SEED = 13
 
 
 def gap9_config(**kw) -> Gap9Config:
-    return Gap9Config(particle_num=PARTICLES, seed=SEED, profile="intended", **kw)
+    kw.setdefault("profile", "intended")
+    return Gap9Config(particle_num=PARTICLES, seed=SEED, **kw)
 
 
 def sim_options(gap9: Gap9Config) -> dict[str, object]:

@@ -83,6 +83,7 @@ def test_cli_exit_status_is_0_when_every_results_is_equal(recording, tmp_path, c
     assert status == 0, out
     assert "first diverging frame: none" in out
     assert "max divergence 0.000000 m, 0.000000 rad" in out
+    assert "the drone's predictions match the intended profile" in out
     compared = int(out.split("compared ")[1].split(",")[0])
     assert compared >= 8 and f"equal {compared} " in out
     # the session recording alone gives the same verdict, with the recorded model config
@@ -109,6 +110,7 @@ def test_cli_reports_divergence_of_a_gap9_with_another_seed(recording, tmp_path,
     assert first["onboard_bits"] == [f"{_bits(v):08x}" for v in (r0.pose.x, r0.pose.y, r0.pose.yaw)]
     assert first["model_bits"] != first["onboard_bits"]
     assert "first diverging frame: RESULTS 0" in text
+    assert "match neither profile" in text  # another seed: no profile explains it
     # the session recording carries the divergence messages, one per compared RESULTS
     with open(out, "rb") as f:
         msgs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(["/hil/divergence"])]
@@ -156,3 +158,15 @@ def test_first_divergence_is_the_first_results_fused_after_an_altered_frame(reco
     assert first.frame_index >= tamper
     assert first.tick_ms == tof[first.frame_index].tick_ms
     assert summary.equal == first.index
+
+
+def test_cli_names_the_profile_a_deployed_deck_runs(recording, capsys):
+    drone, _ = hil_mock(gap9_config(profile="deployed"))
+    with drone:
+        argv = ["hil", "--uri", drone.crtp_uri, "--recording", str(recording), "--rate", "4",
+                "--particles", str(PARTICLES), "--seed", str(SEED)]  # fmt: skip
+        status = cli.main(argv)
+    out = capsys.readouterr().out
+    assert status == 1, out  # diverged from the profile asked for (intended)...
+    # ...and the report says which one the drone runs
+    assert "the drone's predictions match the deployed profile: run with --profile deployed" in out
