@@ -32,6 +32,7 @@ SETTINGS: dict[str, tuple[str, str]] = {
     "BENCH_BRIDGE_SECONDS": ("30", "60"),  # bench_bridge: latency window per mock mode
     "BENCH_BRIDGE_IDLE_SECONDS": ("10", "30"),  # bench_bridge: idle CPU window per case
     "MOCK_BENCH_SECONDS": ("60", "600"),  # bench_mock: the mock's long-run health
+    "BENCH_DETECTOR_SECONDS": ("30", "120"),  # bench_detector_live/_run: ground detector live
 }
 
 

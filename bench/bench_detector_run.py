@@ -6,7 +6,7 @@ Starts a MockDrone in this process (lab tour, 640x480 Bayer images with
 to ``cf/<name>/pose`` over loopback zenoh and compares each fresh pose with the mock's true
 pose when it arrives. Ctrl-C (SIGINT) stops the command; its summary is printed.
 
-    .venv/bin/python -m tests.detector_bridge.measure_run_cli --duration 120
+    .venv/bin/python -m bench.bench_detector_run --duration 120
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -29,12 +30,22 @@ from groundstation.mock.drone import MockDrone
 from groundstation.mock.sim.camera import CameraConfig
 from groundstation.mock.sim.gap9 import Gap9Config
 from groundstation.zenoh_bridge.config import loopback_config
-from tests.zenoh_bridge.conftest import free_port
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--duration", type=float, default=120.0)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=float(os.environ.get("BENCH_DETECTOR_SECONDS", "120")),
+        help="seconds (default: $BENCH_DETECTOR_SECONDS or 120)",
+    )
     p.add_argument("--detector", choices=("ground", "onboard", "off"), default="ground")
     p.add_argument("--style", choices=("boxes", "patches"), default="patches")
     p.add_argument("--output", type=Path, default=Path("/tmp/detector_run.mcap"))

@@ -6,8 +6,8 @@ the packets through the real decoder, ModelStage and a synchronous DetectorStage
 compares every model pose with the simulation's true pose. Also prints the detector's
 recall on the rendered views.
 
-    .venv/bin/python -m tests.detector_bridge.measure_localization --detector ground
-    .venv/bin/python -m tests.detector_bridge.measure_localization --detector onboard
+    .venv/bin/python -m bench.bench_detector_localization --detector ground
+    .venv/bin/python -m bench.bench_detector_localization --detector onboard
 """
 
 from __future__ import annotations

@@ -6,13 +6,14 @@ for 640x480 Bayer images rendered with ``object_style="patches"``), a Session wi
 (RESULTS boxes not fused) and the threaded DetectorStage. Prints the detector's counters and
 latencies, and the model's error against the mock's true pose over time.
 
-    .venv/bin/python -m tests.detector_bridge.measure_live --duration 120
+    .venv/bin/python -m bench.bench_detector_live --duration 120
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import threading
 import time
 
@@ -58,7 +59,12 @@ class PoseError:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_detector_arguments(p)
-    p.add_argument("--duration", type=float, default=120.0)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=float(os.environ.get("BENCH_DETECTOR_SECONDS", "120")),
+        help="seconds (default: $BENCH_DETECTOR_SECONDS or 120)",
+    )
     p.add_argument("--particles", type=int, default=4096)
     p.add_argument("--style", choices=("boxes", "patches"), default="patches")
     a = p.parse_args(["--detector", "ground", *__import__("sys").argv[1:]])
