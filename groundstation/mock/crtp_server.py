@@ -298,8 +298,21 @@ class CrtpServer:
         clock: Callable[[], float] = time.monotonic,
         firmware_version: str = FIRMWARE_VERSION,
         device_type: str = DEVICE_TYPE,
+        log_variables: tuple[LogVariable, ...] = LOG_VARIABLES,
+        log_toc_crc: int | None = None,
     ) -> None:
+        """``log_variables`` is the log TOC served (a firmware persona's, or a recorded
+        one); ``log_toc_crc`` its CRC (default: computed from the entries; cflib caches TOCs
+        by CRC alone, so two different TOCs must not share one)."""
         self.vehicle = vehicle
+        self.log_variables = tuple(log_variables)
+        if log_toc_crc is None:
+            log_toc_crc = (
+                LOG_TOC_CRC
+                if self.log_variables == LOG_VARIABLES
+                else _toc_crc([(v.type_id, v.full_name) for v in self.log_variables], b"log")
+            )
+        self.log_toc_crc = log_toc_crc
         self.faults = faults if faults is not None else LinkFaults("crtp")
         self.clock = clock
         self.firmware_version = firmware_version
@@ -318,7 +331,7 @@ class CrtpServer:
         self._fragmenter = Fragmenter()
         self._reassembler = Reassembler(APP_REASSEMBLY_TIMEOUT_S)
         self._last_timestamp_forward_ms: int | None = None
-        self._var_by_id = dict(enumerate(LOG_VARIABLES))
+        self._var_by_id = dict(enumerate(self.log_variables))
 
     # lifecycle ----------------------------------------------------------------------
     def start(self) -> CrtpServer:
@@ -502,7 +515,9 @@ class CrtpServer:
     def _on_log_toc(self, data: bytes) -> None:
         command = data[0]
         if command == 0x03:
-            info = LogTocInfo(len(LOG_VARIABLES), LOG_TOC_CRC, LOG_MAX_BLOCKS, LOG_MAX_OPS)
+            info = LogTocInfo(
+                len(self.log_variables), self.log_toc_crc, LOG_MAX_BLOCKS, LOG_MAX_OPS
+            )
             self.send(PORT_LOG, 0, info.encode())
         elif command == 0x02 and len(data) >= 3:
             (ident,) = struct.unpack_from("<H", data, 1)

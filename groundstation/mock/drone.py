@@ -24,13 +24,10 @@ the stepping thread never interleave inside it. Tests read the truth through
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import logging
 import resource
-import struct
 import threading
 import time
-import zlib
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -38,11 +35,8 @@ from pathlib import Path
 
 from groundstation.mock.cpx_server import CpxServer
 from groundstation.mock.crtp_server import (
-    LOG_MAX_BLOCKS,
-    LOG_MAX_OPS,
     LOG_VARIABLES,
     PORT_CONSOLE,
-    PORT_LOG,
     CrtpServer,
     LogVariable,
 )
@@ -51,7 +45,6 @@ from groundstation.mock.sim import commands as cmd
 from groundstation.mock.sim import events as ev
 from protocol import aideck, streamer
 from protocol.cpx import CpxFunction, CpxPacket, CpxTarget
-from protocol.log import LogTocInfo, LogTocItem, LogTocOutOfRange
 from protocol.spi import Box, Odometry, Pose, ResultsFrame, TimestampFrame, TofMeasurementFrame
 
 log = logging.getLogger(__name__)
@@ -200,40 +193,9 @@ class _SimVehicle:
             drone.schedule.rejected_frames += 1
 
 
-class _TocCrtpServer(CrtpServer):
-    """The mock's CRTP server serving a longer log TOC (a firmware persona's variables)."""
-
-    def __init__(self, vehicle: _SimVehicle, toc: tuple[LogVariable, ...], **kw: object) -> None:
-        super().__init__(vehicle, **kw)  # type: ignore[arg-type]
-        self.toc = toc
-        # CrtpServer looks variables up here when it parses log block operations.
-        self._var_by_id = dict(enumerate(toc))
-        # cflib caches TOCs by CRC alone: this TOC must not share the stock one's
-        self.toc_crc = zlib.crc32(
-            b"".join(bytes([v.type_id]) + v.full_name.encode() + b"\0" for v in toc)
-        )
-
-    def _on_log_toc(self, data: bytes) -> None:
-        command = data[0]
-        if command == 0x03:  # GET_INFO_V2
-            info = LogTocInfo(len(self.toc), self.toc_crc, LOG_MAX_BLOCKS, LOG_MAX_OPS)
-            self.send(PORT_LOG, 0, info.encode())
-        elif command == 0x02 and len(data) >= 3:  # GET_ITEM_V2
-            (ident,) = struct.unpack_from("<H", data, 1)
-            var = self._var_by_id.get(ident)
-            if var is None:
-                self.send(PORT_LOG, 0, LogTocOutOfRange().encode())
-            else:
-                self.send(PORT_LOG, 0, LogTocItem(ident, var.type_id, var.group, var.name).encode())
-
-
 def _crtp_server(vehicle: _SimVehicle, toc: tuple[LogVariable, ...], **kw: object) -> CrtpServer:
-    """A CRTP server with the given log TOC (the stock server when it is the stock TOC)."""
-    if toc == LOG_VARIABLES:
-        return CrtpServer(vehicle, **kw)  # type: ignore[arg-type]
-    if "log_variables" in inspect.signature(CrtpServer).parameters:  # a public hook
-        return CrtpServer(vehicle, log_variables=toc, **kw)  # type: ignore[arg-type]
-    return _TocCrtpServer(vehicle, toc, **kw)
+    """A CRTP server with the given log TOC (a persona's variables after the stock ones)."""
+    return CrtpServer(vehicle, log_variables=toc, **kw)  # type: ignore[arg-type]
 
 
 class TruthWriter:

@@ -47,7 +47,7 @@ from groundstation.digest import DigestSink
 from groundstation.links.radio import DEFAULT_LOG_BLOCKS, LogBlockSpec
 from groundstation.messages import Decoded
 from groundstation.mock.cpx_server import CpxServer
-from groundstation.mock.crtp_server import LOG_VARIABLES, PORT_LOG, CrtpServer, LogVariable
+from groundstation.mock.crtp_server import LOG_VARIABLES, CrtpServer, LogVariable
 from groundstation.mock.sim import commands as cmd
 from groundstation.packets import Direction, Link, RawPacket
 from groundstation.recording.reader import iter_raw_packets
@@ -264,11 +264,10 @@ class ReplayCrtpServer(CrtpServer):
         toc_crc: int | None = None,
         **kw: object,
     ) -> None:
-        super().__init__(vehicle, **kw)  # type: ignore[arg-type]
-        self._toc = toc
-        self._toc_crc = toc_crc
         if toc is not None:
-            self._var_by_id = dict(enumerate(toc))
+            kw["log_variables"] = toc
+            kw["log_toc_crc"] = toc_crc or 1
+        super().__init__(vehicle, **kw)  # type: ignore[arg-type]
 
     def _log_reply(self, command: int, block_id: int, result: int) -> None:
         # cflib reports a sent packet (RadioLink's tx capture) only after the link has sent
@@ -277,24 +276,6 @@ class ReplayCrtpServer(CrtpServer):
         # reply never comes that fast; keep the replay drone's as slow as a radio's.
         time.sleep(LOG_REPLY_DELAY_S)
         super()._log_reply(command, block_id, result)
-
-    def _on_log_toc(self, data: bytes) -> None:
-        if self._toc is None:
-            super()._on_log_toc(data)
-            return
-        command = data[0]
-        if command == 0x03:  # GET_INFO_V2
-            info = plog.LogTocInfo(len(self._toc), self._toc_crc or 1, 16, 128)
-            self.send(PORT_LOG, 0, info.encode())
-        elif command == 0x02 and len(data) >= 3:  # GET_ITEM_V2
-            ident = int.from_bytes(data[1:3], "little")
-            var = self._var_by_id.get(ident)
-            if var is None:
-                self.send(PORT_LOG, 0, plog.LogTocOutOfRange().encode())
-            else:
-                self.send(
-                    PORT_LOG, 0, plog.LogTocItem(ident, var.type_id, var.group, var.name).encode()
-                )
 
 
 # --- the serial face ------------------------------------------------------------------------
