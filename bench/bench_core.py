@@ -224,7 +224,7 @@ def bench_long_recording(tmp: Path, minutes: float) -> Path:
     )
     speed, _, wall, _ = _replay_in_process(path, None, (DigestSink(),))
     print(
-        f"replay --max in-process with the DigestSink the CLI always adds: {speed:.1f}x "
+        f"replay --max in-process with a DigestSink (what replay --digest adds): {speed:.1f}x "
         f"real time ({wall:.2f} s)"
     )
     cli = _replay_cli(path, [])
