@@ -13,6 +13,7 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from groundstation.clock import ClockModel
 from groundstation.core import CoreLoop, Processor, Sink
@@ -27,6 +28,9 @@ from groundstation.packets import Link
 from groundstation.recording.recorder import ClockAnchor, McapRecorder
 from groundstation.recording_sink import RecordingSink
 from onboard_model.map import SemanticMap
+
+if TYPE_CHECKING:
+    from groundstation.detector_stage import DetectorStages
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +93,7 @@ class Session:
             self.links["cpx"] = WifiLink(host, port, self.loop.push)
         if config.serial:
             self.links["serial"] = SerialLink(config.serial, self.loop.push)
-        self.detector = None  # a DetectorStages, when the ground detector runs
+        self.detector: DetectorStages | None = None  # run/replay: the ground detector's stages
         self.tracker = StatusTracker(self)
         self._stop = threading.Event()
         self._status_thread: threading.Thread | None = None
@@ -185,8 +189,7 @@ class StatusTracker:
             status["file_bytes"] = s.recorder.bytes_written
         if s.model is not None:
             status["model"] = s.model.summary()
-        detector = getattr(s, "detector", None)  # run/replay attach their DetectorStages
-        summary = detector.summary() if detector is not None else None
+        summary = s.detector.summary() if s.detector is not None else None
         if summary:
             status["detector"] = summary
         return status

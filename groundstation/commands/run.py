@@ -135,7 +135,7 @@ def build(args: argparse.Namespace):
 def status_line(session: Session, bridge) -> str:
     line = StatusTracker.line(session.tracker.sample())
     line += f"  steer {bridge.steering.mode}"
-    det = getattr(session, "detector", None)
+    det = session.detector
     summary = det.summary() if det is not None else None
     if summary:
         line += f"  det {summary.get('inferred', 0)} inf/{summary.get('dropped', 0)} drop"
@@ -167,14 +167,14 @@ def run(args: argparse.Namespace) -> int:
             landed = bridge.close()
     finally:
         bridge.close(land=False)  # a no-op after the landing above
-        stage = getattr(session.detector, "stage", None)
+        stage = session.detector.stage if session.detector is not None else None
         if stage is not None:
             stage.wait_idle(1.0)  # the frame in flight still reaches the model and the file
         final = session.stop()
     if landed is not None:
         print("landed before closing the link" if landed.accepted else f"land: {landed.reason}")
     print_summary(args, final)
-    det = getattr(session, "detector", None)
+    det = session.detector
     if det is not None and det.summary():
         print("ground detector: " + json.dumps(det.summary(), default=str))
     return 0
