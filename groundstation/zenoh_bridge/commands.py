@@ -137,8 +137,13 @@ class ZenohCommandServer:
         self.received = 0
         self.refused = 0
         self.last_heard: float | None = None  # time.monotonic() of the last command
+        # Replies are control traffic: never dropped under congestion (zenoh's default for
+        # a put), and ahead of images and particles in the queues.
         self._reply = session.declare_publisher(
-            f"{self.prefix}/cmd/reply", encoding=zenoh.Encoding.APPLICATION_JSON
+            f"{self.prefix}/cmd/reply",
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
         )
         self._sub = session.declare_subscriber(f"{self.prefix}/cmd/**", self._on_sample)
 

@@ -6,6 +6,7 @@ import json
 import time
 
 import pytest
+import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -55,7 +56,9 @@ def _send(client, replies: Collector, command: str, body: object | None = None,
           raw: bytes | None = None) -> dict:  # fmt: skip
     n = len(replies.on("cf/cf/cmd/reply"))
     payload = raw if raw is not None else (b"" if body is None else json.dumps(body).encode())
-    client.put(f"cf/cf/cmd/{command}", payload)
+    # as docs/zenoh.md advises a commander: never dropped, ahead of bulk data
+    client.put(f"cf/cf/cmd/{command}", payload, congestion_control=zenoh.CongestionControl.BLOCK,
+               priority=zenoh.Priority.INTERACTIVE_HIGH)  # fmt: skip
     # generous: on a loaded machine a zenoh round trip can take a second
     assert replies.wait("cf/cf/cmd/reply", n + 1, timeout=10.0), f"no reply to {command}"
     return replies.json("cf/cf/cmd/reply")[n]
