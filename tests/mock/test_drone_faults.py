@@ -59,8 +59,12 @@ def test_crtp_loss_duplication_and_reordering_seen_by_cflib():
             faults.set_rate("loss", 0.5)
             lossy = _stamps_during(state, 1.0)
             faults.set_rate("loss", 0.0)
+            # the stream back to normal before the next phase (a loaded run can leave a gap
+            # after half the packets were lost)
+            n = len(state.raw)
+            assert wait_for(lambda: len(state.raw) > n + 5, timeout=5), "no log after the loss"
             faults.set_rate("dup", 1.0)
-            dup = _raw_during(state, 0.3)
+            dup = _raw_during(state, 0.5)
             faults.set_rate("dup", 0.0)
             faults.set_rate("reorder", 0.3)
             shuffled = _raw_during(state, 0.5)
