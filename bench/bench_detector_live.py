@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from bench._windows import print_error_windows
 from groundstation.detector_stage import add_detector_arguments, detector_stages
 from groundstation.messages import Decoded, ModelPose
 from groundstation.mock.drone import MockDrone
@@ -88,14 +89,7 @@ def main() -> int:
     if lat.size:
         print(f"  image received -> detections in the loop: median {np.median(lat):.1f} ms, "
               f"p90 {np.percentile(lat, 90):.1f} ms, max {lat.max():.1f} ms (n={lat.size})")  # fmt: skip
-    e = np.array(errors.errors)
-    if e.size:
-        t, err = e[:, 0], e[:, 1]
-        for lo in range(0, int(t[-1]) + 1, 20):
-            sel = (t >= lo) & (t < lo + 20)
-            if sel.any():
-                print(f"  t {lo:3d}-{lo + 20:3d} s: median error {np.median(err[sel]):.2f} m, "
-                      f"< 0.5 m {np.mean(err[sel] < 0.5):.0%}")  # fmt: skip
+    print_error_windows(errors.errors)
     return 0
 
 

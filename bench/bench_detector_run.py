@@ -23,9 +23,9 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
+from bench._windows import print_error_windows
 from groundstation.mock.drone import MockDrone
 from groundstation.mock.sim.camera import CameraConfig
 from groundstation.mock.sim.gap9 import Gap9Config
@@ -95,14 +95,7 @@ def main() -> int:
         print("  run:", line[:300])
     if proc.returncode:
         print(err[-2000:])
-    e = np.array(errors)
-    if e.size:
-        t, err_m = e[:, 0], e[:, 1]
-        for lo in range(0, int(t[-1]) + 1, 20):
-            sel = (t >= lo) & (t < lo + 20)
-            if sel.any():
-                print(f"  t {lo:3d}-{lo + 20:3d} s: median error {np.median(err_m[sel]):.2f} m, "
-                      f"< 0.5 m {np.mean(err_m[sel] < 0.5):.0%} (n={sel.sum()})")  # fmt: skip
+    print_error_windows(errors, counts=True)
     return 0
 
 
